@@ -1,0 +1,14 @@
+# BlockPick (Table I): the red cube to the red plate, then the green cube to the left plate.
+name: block_pick
+dataset_path: data/block_pick.zarr
+image_size: [96, 96]
+shape_meta:
+  obs:
+    camera_0: {type: rgb}
+    camera_1: {type: rgb}
+    state: {type: low_dim, keys: [robot_eef_pose, robot_gripper_pwm], shape: [7]}
+  action: {shape: [7]}
+sim:
+  task: block_pick
+  n_cases: 10
+  time_limit_s: 40

@@ -1,0 +1,14 @@
+# PickPlace (Table I): grab a bottle and place it into a paper-plate receptacle.
+name: pick_place
+dataset_path: data/pick_place.zarr
+image_size: [96, 96]          # H, W of both cameras, as recorded and as trained
+shape_meta:
+  obs:
+    camera_0: {type: rgb}     # global view; shape (3, *image_size)
+    camera_1: {type: rgb}     # wrist view
+    state: {type: low_dim, keys: [robot_eef_pose, robot_gripper_pwm], shape: [7]}
+  action: {shape: [7]}        # target eef pose (x y z ox oy oz) + gripper PWM
+sim:
+  task: pick_place            # name in diffusion_framework.sim.tasks
+  n_cases: 10
+  time_limit_s: 25

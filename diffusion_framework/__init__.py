@@ -1,0 +1,1 @@
+"""Diffusion-policy robot learning: data, models, policies, envs, simulation, evaluation."""
