@@ -1,0 +1,133 @@
+"""Rotation vectors <-> continuous 6-D rotations (first two columns of the rotation matrix).
+
+A rotation vector (axis * angle) is discontinuous at angle pi and awkward to regress;
+the 6-D form (Zhou et al., 2019) is continuous. Conversions accept numpy arrays or torch
+tensors of any leading shape and return the same kind. numpy inputs are computed in
+float64 and returned in their own dtype; torch inputs stay in their dtype and device.
+
+rot6d -> rotvec goes through Gram-Schmidt (any 6-D vector maps to a valid rotation) and a
+quaternion (Shepperd's method), which stays accurate near 0 and near pi. The rotation
+vector returned has angle in [0, pi]; a vector with angle <= pi comes back unchanged
+(at exactly pi, r and -r are the same rotation and either may come back).
+"""
+from __future__ import annotations
+
+from typing import TypeVar
+
+import numpy as np
+import torch
+
+Array = TypeVar("Array", np.ndarray, torch.Tensor)
+_SMALL = 1e-4  # below this angle (rad) Taylor series replace sin(x)/x and friends
+
+
+def _as_torch(x: Array) -> tuple[torch.Tensor, bool, np.dtype | None]:
+    if isinstance(x, torch.Tensor):
+        return x, False, None
+    arr = np.asarray(x)
+    dtype = arr.dtype if np.issubdtype(arr.dtype, np.floating) else np.dtype(np.float64)
+    return torch.from_numpy(arr.astype(np.float64)), True, dtype
+
+
+def _back(t: torch.Tensor, was_numpy: bool, dtype: np.dtype | None) -> Array:
+    return t.numpy().astype(dtype) if was_numpy else t
+
+
+def _check_last(t: torch.Tensor, n: int, name: str) -> None:
+    if t.shape[-1:] != (n,):
+        raise ValueError(f"{name} must have shape (..., {n}), got {tuple(t.shape)}")
+
+
+def _rotvec_to_matrix(r: torch.Tensor) -> torch.Tensor:
+    theta2 = (r * r).sum(-1, keepdim=True)
+    theta = theta2.sqrt()
+    small = theta < _SMALL
+    safe = torch.where(small, torch.ones_like(theta), theta)
+    a = torch.where(small, 1 - theta2 / 6, torch.sin(safe) / safe)                 # sin(t)/t
+    b = torch.where(small, 0.5 - theta2 / 24, (1 - torch.cos(safe)) / (safe * safe))  # (1-cos t)/t^2
+    x, y, z = r.unbind(-1)
+    zero = torch.zeros_like(x)
+    k = torch.stack([zero, -z, y, z, zero, -x, -y, x, zero], -1).reshape(*r.shape[:-1], 3, 3)
+    eye = torch.eye(3, dtype=r.dtype, device=r.device).expand_as(k)
+    return eye + a[..., None] * k + b[..., None] * (k @ k)
+
+
+def _matrix_to_quaternion(m: torch.Tensor) -> torch.Tensor:
+    """(w, x, y, z) with w >= 0, by the numerically largest of the four candidates."""
+    m00, m11, m22 = m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]
+    # 4*q_i^2 for i = w, x, y, z
+    sq = torch.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], -1)
+    d = lambda i, j: m[..., i, j]  # noqa: E731
+    candidates = torch.stack([
+        torch.stack([sq[..., 0], d(2, 1) - d(1, 2), d(0, 2) - d(2, 0), d(1, 0) - d(0, 1)], -1),
+        torch.stack([d(2, 1) - d(1, 2), sq[..., 1], d(1, 0) + d(0, 1), d(0, 2) + d(2, 0)], -1),
+        torch.stack([d(0, 2) - d(2, 0), d(1, 0) + d(0, 1), sq[..., 2], d(2, 1) + d(1, 2)], -1),
+        torch.stack([d(1, 0) - d(0, 1), d(0, 2) + d(2, 0), d(2, 1) + d(1, 2), sq[..., 3]], -1),
+    ], -2)  # row i = 4*q_i * q
+    best = sq.argmax(-1)
+    q = torch.gather(candidates, -2, best[..., None, None].expand(*best.shape, 1, 4)).squeeze(-2)
+    q = q / q.norm(dim=-1, keepdim=True)
+    return torch.where(q[..., :1] < 0, -q, q)
+
+
+def _quaternion_to_rotvec(q: torch.Tensor) -> torch.Tensor:
+    w, v = q[..., :1], q[..., 1:]
+    s = v.norm(dim=-1, keepdim=True)          # sin(theta/2)
+    theta = 2 * torch.atan2(s, w)
+    small = theta < _SMALL
+    safe = torch.where(small, torch.ones_like(s), s)
+    factor = torch.where(small, 2 + theta * theta / 12, theta / safe)  # theta / sin(theta/2)
+    return v * factor
+
+
+def _gram_schmidt(d6: torch.Tensor) -> torch.Tensor:
+    a1, a2 = d6[..., :3], d6[..., 3:]
+    b1 = a1 / a1.norm(dim=-1, keepdim=True)
+    b2 = a2 - (b1 * a2).sum(-1, keepdim=True) * b1
+    b2 = b2 / b2.norm(dim=-1, keepdim=True)
+    b3 = torch.linalg.cross(b1, b2, dim=-1)
+    return torch.stack([b1, b2, b3], -1)      # columns
+
+
+def rotvec_to_matrix(rotvec: Array) -> Array:
+    """(..., 3) rotation vectors -> (..., 3, 3) rotation matrices."""
+    t, was_np, dtype = _as_torch(rotvec)
+    _check_last(t, 3, "rotvec")
+    return _back(_rotvec_to_matrix(t), was_np, dtype)
+
+
+def matrix_to_rotvec(matrix: Array) -> Array:
+    """(..., 3, 3) rotation matrices -> (..., 3) rotation vectors with angle in [0, pi]."""
+    t, was_np, dtype = _as_torch(matrix)
+    if t.shape[-2:] != (3, 3):
+        raise ValueError(f"matrix must have shape (..., 3, 3), got {tuple(t.shape)}")
+    return _back(_quaternion_to_rotvec(_matrix_to_quaternion(t)), was_np, dtype)
+
+
+def rotvec_to_rot6d(rotvec: Array) -> Array:
+    """(..., 3) -> (..., 6): first column then second column of the rotation matrix."""
+    t, was_np, dtype = _as_torch(rotvec)
+    _check_last(t, 3, "rotvec")
+    m = _rotvec_to_matrix(t)
+    return _back(torch.cat([m[..., :, 0], m[..., :, 1]], -1), was_np, dtype)
+
+
+def rot6d_to_rotvec(rot6d: Array) -> Array:
+    """(..., 6) -> (..., 3), orthonormalising first (any non-degenerate 6-D vector is valid)."""
+    t, was_np, dtype = _as_torch(rot6d)
+    _check_last(t, 6, "rot6d")
+    return _back(_quaternion_to_rotvec(_matrix_to_quaternion(_gram_schmidt(t))), was_np, dtype)
+
+
+def pose_to_pose9d(pose: Array) -> Array:
+    """(..., 6) x y z ox oy oz -> (..., 9) x y z + 6-D rotation."""
+    t, was_np, dtype = _as_torch(pose)
+    _check_last(t, 6, "pose")
+    return _back(torch.cat([t[..., :3], rotvec_to_rot6d(t[..., 3:])], -1), was_np, dtype)
+
+
+def pose9d_to_pose(pose9d: Array) -> Array:
+    """(..., 9) x y z + 6-D rotation -> (..., 6) x y z ox oy oz."""
+    t, was_np, dtype = _as_torch(pose9d)
+    _check_last(t, 9, "pose9d")
+    return _back(torch.cat([t[..., :3], rot6d_to_rotvec(t[..., 3:])], -1), was_np, dtype)
