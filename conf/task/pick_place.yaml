@@ -12,3 +12,6 @@ sim:
   task: pick_place            # name in diffusion_framework.sim.tasks
   n_cases: 10
   time_limit_s: 25
+  case_seed: 0                # the 10 cases (initial layouts) derive from it
+  jitter_m: 0.01              # per-episode placement noise around the case layout (m)
+  jitter_yaw: 0.15            # ... and yaw noise (rad)

@@ -1,0 +1,13 @@
+"""Collect demonstrations: python collect.py env=sim task=pick_place teleop=scripted operator=alice n_episodes=100"""
+import hydra
+
+from diffusion_framework.env.collection import run_collect
+
+
+@hydra.main(version_base="1.3", config_path="conf", config_name="collect")
+def main(cfg) -> None:
+    run_collect(cfg)
+
+
+if __name__ == "__main__":
+    main()

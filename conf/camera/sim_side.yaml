@@ -1,0 +1,8 @@
+# The global camera moved to the side (camera-placement generalization); the wrist camera is fixed.
+defaults:
+  - sim
+  - _self_
+setup: side
+global_camera:
+  pos: [0.45, 0.45, 0.55]
+  lookat: [0.0, 0.0, 0.06]

@@ -1,0 +1,194 @@
+"""Demonstration collection: teleop -> RobotEnv -> replay buffer, one episode per case, with a summary."""
+from __future__ import annotations
+
+import io
+import signal
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from tqdm import tqdm
+
+from diffusion_framework.env.action_queue import ActionCounts
+from diffusion_framework.env.env import RobotEnv
+from diffusion_framework.env.teleop.base import Teleop, TeleopEvent
+
+
+@dataclass
+class CollectionSummary:
+    saved: int = 0
+    discarded_by_operator: int = 0
+    discarded_failed: int = 0  # failed the success predicate (scripted demos) or timed out
+    interrupted: bool = False  # Ctrl-C / SIGTERM: the episode in flight was discarded
+    quit: bool = False
+    lengths: list[int] = field(default_factory=list)  # steps of each saved episode
+    counts: ActionCounts = field(default_factory=ActionCounts)
+    late_frames: int = 0
+    repeated_frames: int = 0
+    ticks: int = 0
+    clock_seconds: float = 0.0
+    wall_seconds: float = 0.0
+
+    def as_dict(self) -> dict:
+        return {
+            "saved": self.saved, "discarded_by_operator": self.discarded_by_operator,
+            "discarded_failed": self.discarded_failed, "interrupted": self.interrupted,
+            "mean_length_steps": float(np.mean(self.lengths)) if self.lengths else 0.0,
+            **self.counts.as_dict(), "late_frames": self.late_frames, "repeated_frames": self.repeated_frames,
+            "control_rate_hz": self.ticks / self.clock_seconds if self.clock_seconds else 0.0,
+            "wall_ticks_per_s": self.ticks / self.wall_seconds if self.wall_seconds else 0.0,
+        }
+
+    def render(self) -> str:
+        from rich.console import Console  # noqa: PLC0415
+        from rich.table import Table  # noqa: PLC0415
+
+        table = Table(title="collection summary")
+        table.add_column("metric")
+        table.add_column("value", justify="right")
+        for k, v in self.as_dict().items():
+            table.add_row(k, f"{v:.2f}" if isinstance(v, float) else str(v))
+        out = io.StringIO()
+        Console(file=out, width=80, color_system=None).print(table)
+        return out.getvalue()
+
+
+class _TerminateAsInterrupt:
+    """Turn SIGTERM into KeyboardInterrupt while collecting, so a kill cleans up like Ctrl-C."""
+
+    def __enter__(self):
+        try:
+            self._old = signal.signal(signal.SIGTERM, self._raise)
+        except ValueError:  # not the main thread
+            self._old = None
+        return self
+
+    @staticmethod
+    def _raise(signum, frame):
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    def __exit__(self, *exc):
+        if self._old is not None:
+            signal.signal(signal.SIGTERM, self._old)
+
+
+def _read_action(env: RobotEnv, teleop: Teleop) -> tuple[np.ndarray, frozenset]:
+    """Read the device once: its target, or (clutch engaged) the held pose with its gripper command."""
+    cmd = teleop.read(env.robot_state())
+    action = env.hold_action()
+    if cmd.target_pose is not None:
+        action[:6] = cmd.target_pose
+    action[6] = cmd.gripper_pwm
+    return action, cmd.events
+
+
+def _send(env: RobotEnv, action: np.ndarray, realtime: bool, wall_start: float) -> None:
+    env.exec_actions(action[None], np.array([env.clock.now() + env.control_period]))
+    if realtime:  # simulated time advances instantly; a person needs it paced at wall speed
+        time.sleep(max(0.0, env.control_period - (time.monotonic() - wall_start)))
+
+
+def run_episode(env: RobotEnv, teleop: Teleop, case: int, meta: dict, summary: CollectionSummary, *,
+                seed: int, discard_failed: bool, time_limit_s: float, realtime: bool = False) -> None:
+    """Reset to `case`; the operator may move the arm before pressing start; record until save,
+    discard, quit or the task's time limit; then save or discard and update `summary`."""
+    env.reset(case, seed=seed)
+    teleop.reset(seed=seed)
+    marked_success, outcome = False, None
+    t0 = wall0 = 0.0
+    while outcome is None:
+        wall = time.monotonic()
+        action, events = _read_action(env, teleop)
+        if TeleopEvent.QUIT in events:
+            summary.quit = True
+            if not env.recording:
+                return
+            outcome = "discard"
+            break
+        if TeleopEvent.START in events and not env.recording:
+            env.start_episode(meta)
+            t0, wall0 = env.clock.now(), wall
+        _send(env, action, realtime, wall)
+        if not env.recording:
+            continue
+        marked_success |= TeleopEvent.SUCCESS in events
+        if TeleopEvent.DISCARD in events:
+            outcome = "discard"
+        elif TeleopEvent.SAVE in events:
+            outcome = "save"
+        elif env.clock.now() - t0 >= time_limit_s:
+            outcome = "timeout"
+    summary.ticks += env.stats.ticks
+    summary.clock_seconds += env.clock.now() - t0
+    summary.wall_seconds += time.monotonic() - wall0
+    summary.counts.add(env.stats.counts)
+    summary.late_frames += env.stats.late_frames
+    summary.repeated_frames += env.stats.repeated_frames
+    success = marked_success or bool(env.is_success())
+    length = env.episode_length
+    if outcome == "discard":
+        env.end_episode(save=False)
+        summary.discarded_by_operator += 1
+    elif (discard_failed or outcome == "timeout") and not success:
+        env.end_episode(save=False)
+        summary.discarded_failed += 1
+    else:
+        env.end_episode(save=True, success=success)
+        summary.saved += 1
+        summary.lengths.append(length)
+
+
+def collect(env: RobotEnv, teleop: Teleop, n_episodes: int, operator: str, *, start_case: int = 0,
+            discard_failed: bool = True, seed: int = 0, realtime: bool = False, progress: bool = True,
+            max_attempts: int | None = None, extra_meta: dict | None = None) -> CollectionSummary:
+    """Save `n_episodes` episodes, cycling through the task's cases (a discarded case is retried, so
+    every case gets its share), giving up after `max_attempts` episodes (default 3 * n + 10).
+
+    Ctrl-C or SIGTERM discards only the episode in flight (saved ones are already on disk); the
+    robot is stopped on every way out.
+    """
+    if not operator or operator == "???":
+        raise ValueError("collect: operator is required (e.g. operator=alice); it is stored with every episode")
+    summary = CollectionSummary()
+    n_cases = env.task.n_cases if env.task else 1
+    time_limit = env.task.time_limit_s if env.task else float("inf")
+    max_attempts = 3 * n_episodes + 10 if max_attempts is None else max_attempts
+    bar = tqdm(total=n_episodes, desc=f"collect {env.task.name if env.task else ''}", disable=not progress)
+    with _TerminateAsInterrupt():
+        try:
+            teleop.start()
+            attempt = 0
+            while summary.saved < n_episodes and attempt < max_attempts and not summary.quit:
+                case = (start_case + summary.saved) % n_cases
+                meta = {"operator": operator, "case": case, **(extra_meta or {})}
+                saved_before = summary.saved
+                run_episode(env, teleop, case, meta, summary, seed=seed * 1_000_003 + attempt,
+                            discard_failed=discard_failed, time_limit_s=time_limit, realtime=realtime)
+                attempt += 1
+                bar.update(summary.saved - saved_before)
+                bar.set_postfix(case=case, discarded=summary.discarded_by_operator + summary.discarded_failed)
+        except KeyboardInterrupt:
+            summary.interrupted = True
+            if env.recording:
+                env.end_episode(save=False)
+        finally:
+            bar.close()
+            env.robot.stop()
+            teleop.stop()
+    return summary
+
+
+def run_collect(cfg) -> CollectionSummary:
+    """What `collect.py` does: build env + teleop from the composed config, collect, print the summary."""
+    from diffusion_framework.env.factory import make_env, make_teleop  # noqa: PLC0415
+
+    with make_env(cfg.env, cfg.task, replay_buffer_path=cfg.dataset_path) as env:
+        teleop = make_teleop(cfg.teleop, env)
+        if cfg.teleop.type == "keyboard":
+            print(teleop.help())  # noqa: T201 - operator instructions
+        summary = collect(env, teleop, int(cfg.n_episodes), str(cfg.operator), start_case=int(cfg.start_case),
+                          discard_failed=bool(cfg.teleop.get("discard_failed", True)),
+                          seed=int(cfg.teleop.get("seed", 0)), realtime=bool(cfg.teleop.get("realtime", False)),
+                          progress=bool(cfg.get("progress", True)), max_attempts=cfg.get("max_attempts"))
+    print(summary.render())  # noqa: T201 - the CLI's result
+    return summary

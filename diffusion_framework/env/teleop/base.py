@@ -1,0 +1,82 @@
+"""Teleoperation interface and the clutch logic shared by absolute-pose devices.
+
+A device is read once per control tick: `read(robot_state) -> TeleopCommand`. A `target_pose` of
+None means the clutch is engaged: the arm holds still while the operator repositions the device
+(the paper's "B" button on the VR controller). Events are edge-triggered, reported once.
+"""
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+
+from diffusion_framework.env.pose_math import matrix_to_rotvec, rotvec_to_matrix
+from diffusion_framework.env.robots.base import RobotState
+
+
+class TeleopEvent(str, Enum):
+    START = "start"  # begin recording an episode
+    SAVE = "save"  # end it and keep it
+    DISCARD = "discard"  # end it and throw it away
+    QUIT = "quit"  # stop collecting
+    SUCCESS = "success"  # mark the episode in flight as a success
+
+
+@dataclass(frozen=True)
+class TeleopCommand:
+    target_pose: np.ndarray | None  # (6,) absolute eef target, None = clutch engaged (hold)
+    gripper_pwm: float
+    events: frozenset[TeleopEvent] = field(default_factory=frozenset)
+
+
+class Teleop(ABC):
+    def start(self) -> None:
+        """Open the device."""
+
+    def reset(self, seed: int | None = None) -> None:
+        """Called before each episode (the robot is at home)."""
+
+    @abstractmethod
+    def read(self, robot_state: RobotState) -> TeleopCommand: ...
+
+    def stop(self) -> None:
+        """Release the device."""
+
+    def __enter__(self):
+        self.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()
+
+
+class ClutchedPoseMapper:
+    """Maps an absolute 6-DoF device pose stream (VR controller, SpaceMouse integrator) to robot targets.
+
+    While the clutch is held it returns None. When it is released (and on the first sample) it
+    re-anchors: the robot's target then moves by the device's motion since the anchor,
+    `target = robot_anchor + scale * (device - device_anchor)` in position and
+    `R_target = R_delta @ R_robot_anchor` in orientation, so the operator can reposition the device
+    without moving the arm. Device axes are assumed aligned with the robot's (as the paper does by
+    orienting the headset).
+    """
+
+    def __init__(self, translation_scale: float = 1.0):
+        self.translation_scale = translation_scale
+        self._anchor: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    def update(self, device_pose: np.ndarray, clutch: bool, robot_target: np.ndarray) -> np.ndarray | None:
+        device_pose = np.asarray(device_pose, float)
+        if clutch:
+            self._anchor = None
+            return None
+        if self._anchor is None:
+            robot_target = np.asarray(robot_target, float)
+            self._anchor = (device_pose[:3].copy(), rotvec_to_matrix(device_pose[3:]),
+                            robot_target[:3].copy(), rotvec_to_matrix(robot_target[3:]))
+        d_pos, d_rot, r_pos, r_rot = self._anchor
+        pos = r_pos + self.translation_scale * (device_pose[:3] - d_pos)
+        rot = rotvec_to_matrix(device_pose[3:]) @ d_rot.T @ r_rot
+        return np.concatenate([pos, matrix_to_rotvec(rot)])

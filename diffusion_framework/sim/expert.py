@@ -1,0 +1,155 @@
+"""Scripted expert: a waypoint state machine over the true object poses.
+
+For each `PlaceStep` of the task it approaches the object from above, descends, closes, lifts,
+carries to above the receptacle, lowers, opens and retreats. Every episode draws its own speed,
+pauses, grasp/place offsets and a smooth wobble from `rng`, so demonstrations differ the way a
+person's do while staying successful. Outputs absolute end-effector targets (position + rotation
+vector) and a gripper command in [0 = open, 1 = closed].
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from diffusion_framework.sim.tasks.base import PlaceStep, Task
+
+CARRY_CLEARANCE = 0.07  # above the tallest thing on the table while carrying
+APPROACH_HEIGHT = 0.09  # above the grasp height before descending
+GRASP_DEPTH = 0.035  # a tall object is grasped this far below its top; a short one at its centre
+
+
+@dataclass
+class ExpertCommand:
+    pos: np.ndarray
+    rotvec: np.ndarray
+    close: float  # 0 open .. 1 closed
+    done: bool
+
+
+def _wrap_grasp_yaw(obj_yaw: float, symmetry: float) -> float:
+    """The gripper yaw closest to 0 that is equivalent to the object's yaw under its symmetry."""
+    return float((obj_yaw + symmetry / 2) % symmetry - symmetry / 2)
+
+
+class ScriptedExpert:
+    """Drives a `Simulation` through `task.steps`; call `act(sim, dt)` once per control tick."""
+
+    def __init__(self, task: Task, rng: np.random.Generator):
+        self.task = task
+        self.rng = rng
+        self.speed = rng.uniform(0.16, 0.26)  # m/s while travelling
+        self.slow_speed = self.speed * rng.uniform(0.35, 0.5)  # descending/lifting near objects
+        self.yaw_rate = rng.uniform(1.2, 2.0)  # rad/s
+        self.wobble_scale = rng.uniform(0.001, 0.003)
+        self._wobble = np.zeros(3)
+        self._plan = [phase for step in task.steps for phase in self._step_phases(step)] + [("home", None)]
+        self._i = 0
+        self._timer = 0.0
+        self._pos: np.ndarray | None = None
+        self._yaw = 0.0
+        self._close = 0.0
+
+    def _step_phases(self, step: PlaceStep):
+        grasp_off = self.rng.uniform(-0.004, 0.004, 2)
+        place_off = self.rng.uniform(-0.015, 0.015, 2)
+        ctx = {"step": step, "grasp_off": grasp_off, "place_off": place_off,
+               "close_wait": self.rng.uniform(0.45, 0.8), "open_wait": self.rng.uniform(0.3, 0.6),
+               "round_yaw": self.rng.uniform(-0.5, 0.5)}
+        return [(p, ctx) for p in ("approach", "descend", "close", "lift", "carry", "lower", "open", "retreat")]
+
+    @property
+    def done(self) -> bool:
+        return self._i >= len(self._plan)
+
+    # ---- geometry -----------------------------------------------------------------------------
+    def _grasp_z(self, sim, name: str) -> float:
+        return sim.object_pos(name)[2] + self._grasp_z_offset(sim.object_spec(name))
+
+    def _carry_z(self, sim, step: PlaceStep) -> float:
+        tallest = max(sim.object_pos(o.name)[2] + o.half_height for o in self.task.objects if o.name != step.obj)
+        obj = sim.object_spec(step.obj)
+        below_tcp = obj.half_height + self._grasp_z_offset(obj)  # TCP down to the carried bottom
+        return tallest + below_tcp + CARRY_CLEARANCE
+
+    @staticmethod
+    def _grasp_z_offset(obj) -> float:
+        """TCP height above the object's centre at the grasp."""
+        return max(0.0, obj.half_height - GRASP_DEPTH)
+
+    def _place_z(self, sim, step: PlaceStep) -> float:
+        rec, obj = sim.object_spec(step.receptacle), sim.object_spec(step.obj)
+        top = sim.object_pos(step.receptacle)[2] + rec.half_height
+        return top + obj.half_height + self._grasp_z_offset(obj) + 0.006
+
+    @staticmethod
+    def _object_grasp_yaw(sim, name: str, ctx: dict) -> float:
+        if sim.object_spec(name).kind == "box":
+            return _wrap_grasp_yaw(sim.object_yaw(name), np.pi / 2)
+        return ctx["round_yaw"]  # round objects: any yaw works; a person picks one
+
+    # ---- motion -------------------------------------------------------------------------------
+    def _move(self, goal: np.ndarray, speed: float, dt: float, tol: float = 0.004) -> bool:
+        delta = goal - self._pos
+        dist = float(np.linalg.norm(delta))
+        step = speed * dt
+        self._pos = goal.copy() if dist <= step else self._pos + delta * (step / dist)
+        return dist <= tol
+
+    def _turn(self, goal_yaw: float, dt: float) -> bool:
+        d = goal_yaw - self._yaw
+        max_d = self.yaw_rate * dt
+        self._yaw += float(np.clip(d, -max_d, max_d))
+        return abs(d) < 0.02
+
+    def act(self, sim, dt: float) -> ExpertCommand:
+        if self._pos is None:
+            pos, rotvec = sim.eef_pose()
+            self._pos, self._yaw = pos.copy(), float(rotvec[2])
+        if not self.done:
+            self._advance(sim, dt)
+        # smooth, small hand wobble (an Ornstein-Uhlenbeck process), zero while fingers act
+        self._wobble += -0.3 * self._wobble + self.rng.normal(0.0, self.wobble_scale, 3)
+        moving = not self.done and self._plan[self._i][0] in ("approach", "carry", "home")
+        offset = self._wobble if moving else np.zeros(3)
+        return ExpertCommand(self._pos + offset, np.array([0.0, 0.0, self._yaw]), self._close, self.done)
+
+    def _advance(self, sim, dt: float) -> None:
+        phase, ctx = self._plan[self._i]
+        step = ctx["step"] if ctx else None
+        reached = False
+        if phase == "approach":
+            obj = sim.object_pos(step.obj)
+            goal = np.array([*(obj[:2] + ctx["grasp_off"]), self._grasp_z(sim, step.obj) + APPROACH_HEIGHT])
+            goal[2] = max(goal[2], self._pos[2]) if np.linalg.norm(goal[:2] - self._pos[:2]) > 0.03 else goal[2]
+            self._close = 0.0
+            turned = self._turn(self._object_grasp_yaw(sim, step.obj, ctx), dt)
+            reached = self._move(goal, self.speed, dt) and turned
+        elif phase == "descend":
+            obj = sim.object_pos(step.obj)
+            goal = np.array([*(obj[:2] + ctx["grasp_off"]), self._grasp_z(sim, step.obj)])
+            self._turn(self._object_grasp_yaw(sim, step.obj, ctx), dt)
+            reached = self._move(goal, self.slow_speed, dt, tol=0.002)
+        elif phase in ("close", "open"):
+            self._close = 1.0 if phase == "close" else 0.0
+            self._timer += dt
+            reached = self._timer >= ctx[f"{phase}_wait"]
+        elif phase == "lift":
+            goal = np.array([*self._pos[:2], self._carry_z(sim, step)])
+            reached = self._move(goal, self.slow_speed, dt)
+        elif phase == "carry":
+            rec = sim.object_pos(step.receptacle)
+            goal = np.array([*(rec[:2] + ctx["place_off"]), self._carry_z(sim, step)])
+            reached = self._move(goal, self.speed, dt)
+        elif phase == "lower":
+            goal = np.array([*self._pos[:2], self._place_z(sim, step)])
+            reached = self._move(goal, self.slow_speed, dt, tol=0.002)
+        elif phase == "retreat":
+            goal = np.array([*self._pos[:2], self._place_z(sim, step) + APPROACH_HEIGHT])
+            reached = self._move(goal, self.slow_speed, dt)
+        elif phase == "home":
+            goal = np.asarray(sim.spec.home, float)
+            reached = self._move(goal, self.speed, dt, tol=0.01)
+        if reached:
+            self._i += 1
+            self._timer = 0.0

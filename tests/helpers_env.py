@@ -1,0 +1,61 @@
+"""Shared helpers for the env/sim tests: config composition and small fakes for hardware."""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+from hydra import compose, initialize_config_dir
+
+from diffusion_framework.env.robots.base import GripperPWM, Robot, RobotState
+
+CONF_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "conf")
+
+
+def compose_collect(overrides: list[str]):
+    """The collect.py config as a user would compose it from the command line."""
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        return compose(config_name="collect", overrides=overrides)
+
+
+class ManualTime:
+    """A clock the test moves by hand (stands in for the simulation behind SimClock)."""
+
+    def __init__(self, t: float = 0.0):
+        self.t = t
+
+    def now(self) -> float:
+        return self.t
+
+    def advance_to(self, t: float) -> None:
+        self.t = t
+
+
+class FakeArm(Robot):
+    """A hardware stand-in: reaches each commanded target at its time, records every call."""
+
+    def __init__(self, time: ManualTime, pose=(0.0, 0.0, 0.2, 0.0, 0.0, 0.0), fail_on_command: bool = False):
+        self.time = time
+        self.pose = np.asarray(pose, float)
+        self.pwm = GripperPWM()
+        self.gripper = 1000.0
+        self.commands: list[tuple[np.ndarray, float, float]] = []
+        self.stops = 0
+        self.fail_on_command = fail_on_command
+
+    def connect(self) -> None:
+        pass
+
+    def get_state(self) -> RobotState:
+        return RobotState(self.time.now(), self.pose.copy(), self.gripper)
+
+    def command(self, target_pose, gripper_pwm, at_time) -> None:
+        if self.fail_on_command:
+            raise ConnectionError("robot cable unplugged")
+        self.commands.append((np.asarray(target_pose, float).copy(), float(gripper_pwm), float(at_time)))
+        self.pose, self.gripper = np.asarray(target_pose, float).copy(), float(gripper_pwm)
+
+    def stop(self) -> None:
+        self.stops += 1
+
+    def close(self) -> None:
+        pass

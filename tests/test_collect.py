@@ -1,0 +1,146 @@
+"""collect.py: scripted demonstrations into a real zarr buffer readable by the dataset; interrupts."""
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from omegaconf.errors import MissingMandatoryValue
+
+from diffusion_framework.data.dataset import EpisodeDataset
+from diffusion_framework.data.replay_buffer import ReplayBuffer
+from diffusion_framework.env import make_env, make_teleop
+from diffusion_framework.env.collection import collect, run_collect
+from diffusion_framework.env.teleop.base import TeleopCommand, TeleopEvent
+from helpers_env import compose_collect
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def overrides(tmp_path, *extra):
+    return [f"dataset_path={tmp_path / 'demo.zarr'}", "operator=alice", "progress=false", *extra]
+
+
+def test_rendered_collection_matches_the_task_shape_meta(tmp_path, capsys):
+    cfg = compose_collect(overrides(tmp_path, "task=block_pick", "n_episodes=2", "start_case=4",
+                                    "task.image_size=[48,64]"))
+    summary = run_collect(cfg)
+    assert summary.saved == 2 and summary.discarded_failed == 0
+    assert "collection summary" in capsys.readouterr().out
+    rb = ReplayBuffer.open(cfg.dataset_path)
+    rb.validate()
+    assert sorted(rb.keys()) == ["action", "camera_0", "camera_1", "robot_eef_pose", "robot_gripper_pwm", "timestamp"]
+    ep = rb.get_episode(1)
+    n = len(ep["timestamp"])
+    assert ep["camera_0"].shape == (n, 48, 64, 3) and ep["camera_1"].dtype == np.uint8
+    assert ep["robot_eef_pose"].shape == (n, 6) and ep["robot_eef_pose"].dtype == np.float32
+    assert ep["robot_gripper_pwm"].shape == (n, 1) and ep["action"].shape == (n, 7)
+    np.testing.assert_allclose(np.diff(ep["timestamp"]), 0.1, atol=1e-6)
+    assert set(np.unique(ep["action"][:, 6])) == {1000.0, 2000.0}
+    metas = [rb.episode_meta(i) for i in range(2)]
+    assert [m["case"] for m in metas] == [4, 5]
+    assert all(m["operator"] == "alice" and m["task"] == "block_pick" and m["success"] is True
+               and m["camera_setup"] == "default" and m["fps"] == 10.0 for m in metas)
+    rb.close()
+    ds = EpisodeDataset(cfg.dataset_path, cfg.task.shape_meta, horizon=16, n_obs_steps=2, n_action_steps=8)
+    item = ds[0]
+    assert item["obs"]["camera_0"].shape == (2, 3, 48, 64) and item["obs"]["state"].shape == (2, 7)
+    assert item["action"].shape == (16, 7)
+
+
+def test_failed_scripted_demos_are_discarded_and_counted(tmp_path):
+    cfg = compose_collect(overrides(tmp_path, "env.render=false", "n_episodes=2", "task.sim.time_limit_s=2",
+                                    "max_attempts=3"))
+    summary = run_collect(cfg)
+    assert summary.saved == 0 and summary.discarded_failed == 3
+    assert not os.path.exists(cfg.dataset_path) or ReplayBuffer.open(cfg.dataset_path).n_episodes == 0
+
+
+class InterruptAfter:
+    """Wraps a teleop and raises KeyboardInterrupt (Ctrl-C) on its n-th read."""
+
+    def __init__(self, inner, n):
+        self.inner, self.n, self.reads = inner, n, 0
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def read(self, robot_state):
+        self.reads += 1
+        if self.reads == self.n:
+            raise KeyboardInterrupt
+        return self.inner.read(robot_state)
+
+
+class DiscardFirstEpisode:
+    """Wraps a teleop; the operator presses discard a few ticks into the first episode."""
+
+    def __init__(self, inner):
+        self.inner, self.episodes, self.reads = inner, 0, 0
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def reset(self, seed=None):
+        self.episodes += 1
+        self.reads = 0
+        self.inner.reset(seed)
+
+    def read(self, robot_state):
+        cmd = self.inner.read(robot_state)
+        self.reads += 1
+        if self.episodes == 1 and self.reads == 5:
+            return TeleopCommand(cmd.target_pose, cmd.gripper_pwm, cmd.events | {TeleopEvent.DISCARD})
+        return cmd
+
+
+def test_operator_discard_retries_the_same_case(tmp_path):
+    cfg = compose_collect(overrides(tmp_path, "task.image_size=[16,16]"))
+    with make_env(cfg.env, cfg.task, replay_buffer_path=cfg.dataset_path) as env:
+        summary = collect(env, DiscardFirstEpisode(make_teleop(cfg.teleop, env)), 2, "carol", progress=False)
+    assert summary.discarded_by_operator == 1 and summary.saved == 2
+    rb = ReplayBuffer.open(cfg.dataset_path)
+    assert [rb.episode_meta(i)["case"] for i in range(rb.n_episodes)] == [0, 1]
+    assert all(rb.episode_meta(i)["operator"] == "carol" for i in range(2))
+
+
+def test_ctrl_c_loses_only_the_episode_in_flight(tmp_path):
+    cfg = compose_collect(overrides(tmp_path, "task.image_size=[32,32]"))
+    with make_env(cfg.env, cfg.task, replay_buffer_path=cfg.dataset_path) as env:
+        teleop = InterruptAfter(make_teleop(cfg.teleop, env), n=150)  # episode 1 is ~100 ticks
+        summary = collect(env, teleop, 5, "alice", progress=False)
+        assert summary.interrupted and summary.saved == 1 and not env.recording
+    rb = ReplayBuffer.open(cfg.dataset_path)
+    rb.validate()
+    assert rb.n_episodes == 1 and rb.episode_meta(0)["case"] == 0
+
+
+def test_operator_is_required(tmp_path):
+    cfg = compose_collect([f"dataset_path={tmp_path / 'x.zarr'}", "env.render=false"])
+    with pytest.raises(MissingMandatoryValue, match="operator"):
+        run_collect(cfg)
+
+
+def test_cli_sigint_keeps_saved_episodes(tmp_path):
+    path = tmp_path / "cli.zarr"
+    proc = subprocess.Popen(
+        [sys.executable, "collect.py", "env=sim", "task=pick_place", "teleop=scripted", "operator=bob",
+         "n_episodes=200", f"dataset_path={path}", "task.image_size=[32,32]", f"hydra.run.dir={tmp_path}/run"],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.time() + 90
+        while time.time() < deadline:
+            if path.exists() and ReplayBuffer.open(path).n_episodes >= 1:
+                break
+            time.sleep(0.3)
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, out
+    assert "interrupted" in out and "True" in out.split("interrupted")[1].splitlines()[0]
+    rb = ReplayBuffer.open(path)
+    rb.validate()
+    assert 1 <= rb.n_episodes < 200

@@ -1,0 +1,234 @@
+"""RobotEnv: timestamped execution, drops, NaN rejection, stop on error, obs alignment, recording."""
+import numpy as np
+import pytest
+
+from diffusion_framework.common.clock import SimClock
+from diffusion_framework.data.replay_buffer import ReplayBuffer
+from diffusion_framework.env import RobotEnv, TaskInfo, make_env
+from diffusion_framework.env.cameras.base import Camera, Frame
+from diffusion_framework.env.safety import SafetyLimits, UnsafeActionError
+from helpers_env import FakeArm, ManualTime, compose_collect
+
+
+class LaggingCamera(Camera):
+    """Frames stamped `lag` seconds before they are read; pixel value = index of the read."""
+
+    def __init__(self, time: ManualTime, lag: float):
+        self.time, self.lag, self.n, self.resolution = time, lag, 0, (4, 5)
+
+    def start(self):
+        pass
+
+    def read(self):
+        self.n += 1
+        return Frame(self.time.now() - self.lag, np.full((4, 5, 3), self.n % 256, np.uint8))
+
+    def stop(self):
+        pass
+
+
+def make_fake_env(cameras=None, **kw):
+    t = ManualTime()
+    arm = FakeArm(t, **{k: kw.pop(k) for k in ("fail_on_command",) if k in kw})
+    cams = cameras(t) if cameras else {}
+    env = RobotEnv(arm, cams, SimClock(t.now, t.advance_to), task=TaskInfo("fake", 3, 5.0), **kw)
+    return env, arm, t
+
+
+def ramp(env, n, step=0.01):
+    """n actions moving +x by `step` each, timestamped on the next n control ticks."""
+    now = env.clock.now()
+    acts = np.tile(np.r_[env.robot_state().eef_pose, 1500.0], (n, 1))
+    acts[:, 0] += step * np.arange(1, n + 1)
+    return acts, now + env.control_period * np.arange(1, n + 1)
+
+
+def test_actions_run_at_their_timestamps():
+    env, arm, t = make_fake_env()
+    env.reset()
+    acts, ts = ramp(env, 4)
+    counts = env.exec_actions(acts, ts)
+    assert counts == {"executed": 4, "dropped_stale": 0, "dropped_horizon": 0, "rejected_nonfinite": 0}
+    np.testing.assert_allclose([c[2] for c in arm.commands], ts)
+    assert t.now() == pytest.approx(ts[-1])
+    np.testing.assert_allclose(arm.pose[0], 0.04)
+
+
+def test_stale_and_beyond_horizon_actions_are_dropped_and_accumulated():
+    env, arm, t = make_fake_env(action_horizon_s=1.0)
+    env.reset()
+    t.t = 2.0
+    acts = np.tile(np.r_[env.robot_state().eef_pose, 1500.0], (4, 1))
+    counts = env.exec_actions(acts, np.array([1.5, 2.0, 2.1, 3.5]))
+    assert counts == {"executed": 1, "dropped_stale": 2, "dropped_horizon": 1, "rejected_nonfinite": 0}
+    env.exec_actions(acts[:1], np.array([0.0]))
+    assert env.stats.counts.dropped_stale == 3 and env.stats.counts.executed == 1
+
+
+def test_nan_is_rejected_and_the_arm_holds_then_raises_past_the_limit():
+    env, arm, t = make_fake_env(safety=SafetyLimits(max_nonfinite_per_episode=2))
+    env.reset()
+    pose0 = arm.pose.copy()
+    bad = np.full((1, 7), np.nan)
+    counts = env.exec_actions(bad, np.array([0.1]))
+    assert counts["rejected_nonfinite"] == 1 and counts["executed"] == 0
+    assert arm.commands == [] and arm.stops == 1
+    np.testing.assert_array_equal(arm.pose, pose0)
+    assert t.now() == pytest.approx(env.control_period)  # held still for one period
+    env.exec_actions(bad, np.array([0.2]))
+    with pytest.raises(UnsafeActionError, match="max_nonfinite_per_episode=2"):
+        env.exec_actions(bad, np.array([0.3]))
+    assert arm.stops == 3
+
+
+def test_robot_error_stops_the_robot_and_propagates():
+    env, arm, _ = make_fake_env(fail_on_command=True)
+    env.reset()
+    with pytest.raises(ConnectionError):
+        env.exec_actions(*ramp(env, 2))
+    assert arm.stops == 1
+
+
+def test_context_manager_stops_on_error():
+    env, arm, _ = make_fake_env()
+    with pytest.raises(KeyError):
+        with env:
+            env.reset()
+            raise KeyError("boom")
+    assert arm.stops >= 1
+
+
+def test_targets_are_clamped_on_the_way_to_the_robot():
+    env, arm, _ = make_fake_env(safety=SafetyLimits(workspace_high=(0.3, 0.35, 0.25), max_translation_per_step=0.02))
+    env.reset()
+    far = np.r_[0.5, 0.0, 0.9, 0, 0, 0, 5000.0]
+    env.exec_actions(far[None], np.array([0.1]))
+    target, pwm, _ = arm.commands[-1]
+    assert np.linalg.norm(target[:3] - [0, 0, 0.2]) == pytest.approx(0.02)
+    assert target[2] <= 0.25 and pwm == 2000.0  # PWM clipped to the servo range
+
+
+def test_obs_aligns_robot_state_to_each_frame_capture_time():
+    env, arm, t = make_fake_env(cameras=lambda t: {"camera_0": LaggingCamera(t, 0.05),
+                                                   "camera_1": LaggingCamera(t, 0.0)}, n_obs_steps=3)
+    obs = env.reset()
+    assert obs["camera_0"].shape == (3, 4, 5, 3) and obs["robot_eef_pose"].shape == (3, 6)
+    assert obs["robot_gripper_pwm"].shape == (3, 1) and obs["timestamp"].dtype == np.float64
+    env.exec_actions(*ramp(env, 4))
+    obs = env.get_obs()
+    # ticks at 0.0 .. 0.4 (x = 0.00 .. 0.04); camera_0 frames lag 50 ms, so the frame read at tick k
+    # was captured between ticks k-1 and k and the aligned state is the one of tick k-1
+    np.testing.assert_allclose(obs["timestamp"], [0.15, 0.25, 0.35])
+    np.testing.assert_allclose(obs["robot_eef_pose"][:, 0], [0.01, 0.02, 0.03], atol=1e-9)
+    np.testing.assert_array_equal(obs["camera_0"][:, 0, 0, 0], [3, 4, 5])
+    np.testing.assert_array_equal(obs["camera_1"][:, 0, 0, 0], [2, 3, 4])  # newest at or before each time
+
+
+def test_recording_and_saving_one_episode_in_memory():
+    rb = ReplayBuffer.in_memory()
+    env, arm, _ = make_fake_env(cameras=lambda t: {"camera_0": LaggingCamera(t, 0.0)}, replay_buffer=rb)
+    env.reset(case=2)
+    env.start_episode({"operator": "alice"})
+    env.exec_actions(*ramp(env, 5))
+    assert env.end_episode(save=True, success=True) == 0
+    ep, meta = rb.get_episode(0), rb.episode_meta(0)
+    assert ep["action"].shape == (5, 7) and ep["camera_0"].shape == (5, 4, 5, 3)
+    np.testing.assert_allclose(ep["timestamp"], np.arange(5) * 0.1, atol=1e-12)
+    np.testing.assert_allclose(ep["action"][:, 0], 0.01 * np.arange(1, 6), rtol=1e-6)
+    np.testing.assert_allclose(ep["robot_eef_pose"][:, 0], 0.01 * np.arange(5), atol=1e-7)  # state at send time
+    assert meta["operator"] == "alice" and meta["case"] == 2 and meta["success"] is True
+    assert meta["fps"] == 10.0 and meta["action_counts"]["executed"] == 5
+    env.start_episode({"operator": "alice"})
+    env.exec_actions(*ramp(env, 2))
+    assert env.end_episode(save=False) is None and rb.n_episodes == 1
+
+
+def test_sim_env_state_only_moves_the_arm_deterministically():
+    cfg = compose_collect(["operator=t", "env.render=false"])
+    poses = []
+    for _ in range(2):
+        with make_env(cfg.env, cfg.task) as env:
+            obs = env.reset(case=1, seed=3)
+            assert "camera_0" not in obs and obs["robot_eef_pose"].shape == (2, 6)
+            start = env.robot_state().eef_pose.copy()
+            acts, ts = ramp(env, 10, step=0.01)
+            env.exec_actions(acts, ts)
+            assert env.clock.now() == pytest.approx(1.0, abs=0.005)
+            assert env.robot_state().eef_pose[0] - start[0] == pytest.approx(0.1, abs=0.01)
+            assert env.is_success() is False
+            poses.append(env.get_obs()["robot_eef_pose"])
+    np.testing.assert_array_equal(poses[0], poses[1])
+
+
+def test_camera_setup_override_moves_the_global_camera_and_is_recorded():
+    images = {}
+    for setup in ("sim", "sim_side"):
+        cfg = compose_collect(["operator=t", f"camera@env.cameras={setup}", "task.image_size=[32,32]"])
+        with make_env(cfg.env, cfg.task) as env:
+            obs = env.reset(case=0, seed=0)
+            env.start_episode({"operator": "t"})
+            assert env._recorder.meta["camera_setup"] == cfg.env.cameras.setup
+            images[setup] = obs
+    assert np.abs(images["sim"]["camera_0"].astype(int) - images["sim_side"]["camera_0"]).mean() > 5
+    np.testing.assert_array_equal(images["sim"]["camera_1"], images["sim_side"]["camera_1"])  # wrist unchanged
+
+
+def test_factory_builds_the_keyboard_teleop_and_names_bad_types():
+    from diffusion_framework.env.teleop.keyboard import KeyboardTeleop
+    from diffusion_framework.env import make_teleop
+
+    cfg = compose_collect(["operator=t", "env.render=false", "teleop=keyboard"])
+    with make_env(cfg.env, cfg.task) as env:
+        assert isinstance(make_teleop(cfg.teleop, env), KeyboardTeleop)
+        with pytest.raises(ValueError, match="unknown type 'vr'"):
+            make_teleop({"type": "vr"}, env)
+    with pytest.raises(ValueError, match="has no _target_"):
+        make_env({**cfg.env, "robot": {"type": "ur5"}}, cfg.task)
+
+
+def test_clocks():
+    import time
+
+    from diffusion_framework.common.clock import WallClock
+
+    t = ManualTime(1.0)
+    clock = SimClock(t.now, t.advance_to)
+    clock.sleep_until(0.5)  # the past: nothing happens
+    assert clock.now() == 1.0
+    clock.sleep_until(1.3)
+    assert clock.now() == 1.3
+    wall = WallClock()
+    target = wall.now() + 0.02
+    wall.sleep_until(target)
+    assert wall.now() >= target and abs(wall.now() - time.time()) < 0.5  # never early; unix time
+
+
+def test_get_obs_feeds_the_policy_obs_conversion():
+    from diffusion_framework.data.obs import raw_obs_to_policy_obs
+
+    cfg = compose_collect(["operator=t", "task.image_size=[24,32]"])
+    with make_env(cfg.env, cfg.task) as env:
+        env.reset(case=0, seed=0)
+        env.exec_actions(*ramp(env, 3))
+        obs = raw_obs_to_policy_obs(env.get_obs(), cfg.task.shape_meta)
+    assert obs["camera_0"].shape == (2, 3, 24, 32) and obs["state"].shape == (2, 7)
+    assert 0.0 <= obs["camera_1"].min() and obs["camera_1"].max() <= 1.0
+
+
+def test_recorded_rows_match_what_get_obs_showed_at_each_tick():
+    rb = ReplayBuffer.in_memory()
+    env, arm, _ = make_fake_env(cameras=lambda t: {"camera_0": LaggingCamera(t, 0.05)}, replay_buffer=rb,
+                                n_obs_steps=1)
+    env.reset(case=0)
+    env.start_episode({"operator": "alice"})
+    seen = []
+    for _ in range(4):
+        obs = env.get_obs()
+        seen.append((obs["timestamp"][-1], obs["robot_eef_pose"][-1, 0], obs["camera_0"][-1, 0, 0, 0]))
+        env.exec_actions(*ramp(env, 1))
+    env.end_episode(save=True, success=False)
+    ep = rb.get_episode(0)
+    np.testing.assert_allclose(ep["timestamp"], [s[0] for s in seen])
+    np.testing.assert_allclose(ep["timestamp"][1:], np.arange(1, 4) * 0.1 - 0.05)  # capture times
+    np.testing.assert_allclose(ep["robot_eef_pose"][:, 0], [s[1] for s in seen])
+    np.testing.assert_array_equal(ep["camera_0"][:, 0, 0, 0], [s[2] for s in seen])
