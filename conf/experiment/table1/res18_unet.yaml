@@ -1,0 +1,5 @@
+# @package _global_
+# Table I architecture: resnet18 + unet (one job of experiment=table1_ablation).
+defaults:
+  - override /encoder: resnet18
+  - override /denoiser: unet

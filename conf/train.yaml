@@ -1,0 +1,98 @@
+# Train a diffusion policy.
+#   python train.py task=pick_place encoder=fpn_resnet34 denoiser=transformer
+#   python train.py -m encoder=resnet18,resnet34,fpn_resnet34 denoiser=unet,transformer
+#   python train.py experiment=table1_ablation
+#   python train.py 'task=[basketball,block_pick]'                 # multi-task: buffers combined
+#   python train.py task=block_pick training.init_from=<run>/checkpoints/epoch=0650.ckpt
+#   python train.py training.resume=true hydra.run.dir=<existing run dir>
+defaults:
+  - task: pick_place
+  - encoder: resnet18
+  - denoiser: transformer
+  - experiment: null
+  - _self_
+
+_target_: workspaces.train_diffusion_workspace.TrainDiffusionWorkspace
+
+# Observation / action windows (eval reads these too).
+n_obs_steps: 2
+horizon: 16
+n_action_steps: 8
+seed: 42
+
+policy:
+  _target_: diffusion_framework.policy.diffusion_policy.DiffusionPolicy
+  shape_meta: ${task.shape_meta}
+  image_size: ${task.image_size}
+  encoder: ${encoder}
+  denoiser: ${denoiser}
+  noise_scheduler:
+    _target_: diffusers.DDPMScheduler
+    num_train_timesteps: 100
+    beta_schedule: squaredcos_cap_v2
+    clip_sample: true
+    prediction_type: epsilon
+  horizon: ${horizon}
+  n_obs_steps: ${n_obs_steps}
+  n_action_steps: ${n_action_steps}
+  rotation_6d: true              # learn poses with a 6-D rotation; false: raw rotation vectors
+  inference_scheduler: ddim      # default sampler of predict_action; eval may change it
+  num_inference_steps: 10
+
+dataset:
+  val_ratio: 0.05
+  filters: null                  # e.g. {operator: [alice], case: [0, 1], camera_setup: [fixed]}
+  in_memory: true
+  normalizer_mode: limits
+
+dataloader:
+  batch_size: 64
+  num_workers: 4
+  pin_memory: true
+
+val_dataloader:
+  batch_size: 64
+  num_workers: 2
+
+optimizer:
+  lr: 1.0e-4
+  betas: [0.95, 0.999]
+  eps: 1.0e-8
+  weight_decay: 1.0e-6
+
+ema:
+  update_after_step: 0
+  inv_gamma: 1.0
+  power: 0.75
+  min_value: 0.0
+  max_value: 0.9999
+
+training:
+  device: auto                   # auto: cuda if available, else cpu
+  num_epochs: 600
+  stop_after_epoch: null         # end this invocation early (time-boxed jobs); resume later
+  lr_scheduler: cosine
+  lr_warmup_steps: 500
+  grad_clip_norm: 1.0            # null: no clipping
+  amp: false                     # bf16 autocast, CUDA only
+  use_ema: true
+  val_every: 1                   # epochs
+  val_mse_batches: 1             # batches of val action MSE (predict_action vs. ground truth)
+  checkpoint_every: 50           # epochs; checkpoints/epoch=0050.ckpt, plus latest.ckpt every epoch
+  resume: false                  # continue from <run dir>/checkpoints/latest.ckpt
+  init_from: null                # checkpoint whose model + EMA weights start this run
+  dataset_paths: null            # list of replay buffers; default: the task's (or tasks') dataset_path
+
+logging:
+  mode: offline                  # offline | online | disabled
+  project: diffusion_framework
+  name: null                     # default: the run dir relative to outputs/train
+
+hydra:
+  run:
+    dir: outputs/train/${df_task_tag:${hydra:overrides.task},${task.name}}/${hydra:runtime.choices.encoder}-${hydra:runtime.choices.denoiser}/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: outputs/train/multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${df_task_tag:${hydra:overrides.task},${task.name}}/${hydra:runtime.choices.encoder}-${hydra:runtime.choices.denoiser}
+  job:
+    chdir: false

@@ -1,0 +1,55 @@
+"""Exponential moving average of a model's weights, with the warm-up of Diffusion Policy."""
+from __future__ import annotations
+
+import copy
+
+import torch
+from torch import nn
+
+
+class EMA:
+    """Keeps `self.model`, an averaged copy of the trained model.
+
+    decay(step) = 1 - (1 + step / inv_gamma) ** -power, clipped to [min_value, max_value] and 0
+    during the first `update_after_step` steps, so early noisy weights are forgotten quickly.
+    Buffers (e.g. the normalizer) are copied, not averaged.
+    """
+
+    def __init__(
+        self,
+        model: nn.Module,
+        update_after_step: int = 0,
+        inv_gamma: float = 1.0,
+        power: float = 0.75,
+        min_value: float = 0.0,
+        max_value: float = 0.9999,
+    ):
+        self.model = copy.deepcopy(model).eval().requires_grad_(False)
+        self.update_after_step = update_after_step
+        self.inv_gamma = inv_gamma
+        self.power = power
+        self.min_value = min_value
+        self.max_value = max_value
+        self.optimization_step = 0
+
+    def decay(self, step: int) -> float:
+        step = max(0, step - self.update_after_step - 1)
+        if step <= 0:
+            return 0.0
+        value = 1.0 - (1.0 + step / self.inv_gamma) ** -self.power
+        return max(self.min_value, min(value, self.max_value))
+
+    @torch.no_grad()
+    def step(self, model: nn.Module) -> None:
+        """Blend the trained model's current weights into the average."""
+        d = self.decay(self.optimization_step)
+        for ema_p, p in zip(self.model.parameters(), model.parameters()):
+            ema_p.mul_(d).add_(p.detach().to(ema_p.dtype), alpha=1.0 - d)
+        for ema_b, b in zip(self.model.buffers(), model.buffers()):
+            ema_b.copy_(b)
+        self.optimization_step += 1
+
+    @torch.no_grad()
+    def copy_from(self, model: nn.Module) -> None:
+        """Reset the average to `model`'s weights (e.g. after loading or refitting)."""
+        self.model.load_state_dict(model.state_dict())

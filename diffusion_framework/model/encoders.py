@@ -1,0 +1,210 @@
+"""Perception module: camera images + low-dim state -> one embedding per observation step.
+
+Backbones (`resnet18`, `resnet34`, `fpn_resnet34`) use GroupNorm instead of BatchNorm, because
+batch statistics and an EMA copy of the weights do not mix. Images get a random crop while the
+module is in training mode and a centre crop in evaluation mode.
+"""
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+
+import torch
+from torch import nn
+from torchvision.models import resnet18, resnet34
+from torchvision.ops import FeaturePyramidNetwork
+
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+BACKBONES = ("resnet18", "resnet34", "fpn_resnet34")
+
+
+def group_norm(num_channels: int) -> nn.GroupNorm:
+    """GroupNorm with 16 channels per group (at least one group)."""
+    return nn.GroupNorm(max(1, num_channels // 16), num_channels)
+
+
+def load_imagenet_weights(model: nn.Module, path: str) -> None:
+    """Load a torchvision ImageNet state dict from a local file into a GroupNorm ResNet.
+
+    BatchNorm affine parameters initialise the GroupNorm ones; running statistics and the
+    classifier head are dropped. Nothing is ever downloaded.
+    """
+    if not os.path.isfile(path):
+        raise FileNotFoundError(
+            f"encoder.pretrained_path={path!r} does not exist; expected a local torchvision "
+            "ImageNet state dict (.pth), or set encoder.pretrained_path=null to train from scratch"
+        )
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    if isinstance(state, Mapping) and "state_dict" in state:
+        state = state["state_dict"]
+    dropped = ("running_mean", "running_var", "num_batches_tracked")
+    state = {k: v for k, v in state.items() if not k.endswith(dropped) and not k.startswith("fc.")}
+    own = {k: v for k, v in model.state_dict().items() if not k.startswith("fc.")}
+    missing = sorted(set(own) - set(state))
+    unexpected = sorted(set(state) - set(own))
+    if missing or unexpected:
+        raise KeyError(
+            f"{path}: not a matching ResNet state dict (missing {missing[:5]}, unexpected {unexpected[:5]})"
+        )
+    bad = [k for k in own if own[k].shape != state[k].shape]
+    if bad:
+        raise ValueError(f"{path}: shape mismatch for {bad[:5]}; wrong ResNet depth?")
+    model.load_state_dict(state, strict=False)  # only the unused classifier head stays random
+
+
+class ResNetBackbone(nn.Module):
+    """ResNet18/34 trunk with GroupNorm; returns the C2..C5 feature maps."""
+
+    def __init__(self, depth: int, pretrained_path: str | None = None):
+        super().__init__()
+        builders = {18: resnet18, 34: resnet34}
+        if depth not in builders:
+            raise ValueError(f"ResNet depth must be 18 or 34, got {depth}")
+        net = builders[depth](weights=None, norm_layer=group_norm)
+        if pretrained_path:
+            load_imagenet_weights(net, pretrained_path)
+        self.stem = nn.Sequential(net.conv1, net.bn1, net.relu, net.maxpool)
+        self.stages = nn.ModuleList([net.layer1, net.layer2, net.layer3, net.layer4])
+        self.channels = [64, 128, 256, 512]
+
+    def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
+        x = self.stem(x)
+        maps = []
+        for stage in self.stages:
+            x = stage(x)
+            maps.append(x)
+        return maps
+
+
+class ResNetEncoder(nn.Module):
+    """ResNet trunk, global average pool of C5 -> (N, 512)."""
+
+    def __init__(self, depth: int, pretrained_path: str | None = None):
+        super().__init__()
+        self.body = ResNetBackbone(depth, pretrained_path)
+        self.out_dim = self.body.channels[-1]
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.body(x)[-1].mean(dim=(-2, -1))
+
+
+class FPNResNetEncoder(nn.Module):
+    """ResNet34 trunk whose C2..C5 feed a Feature Pyramid Network; the pooled levels are fused."""
+
+    def __init__(self, pretrained_path: str | None = None, fpn_channels: int = 128, out_dim: int = 512):
+        super().__init__()
+        self.body = ResNetBackbone(34, pretrained_path)
+        self.fpn = FeaturePyramidNetwork(self.body.channels, fpn_channels, norm_layer=group_norm)
+        self.fuse = nn.Sequential(nn.Linear(4 * fpn_channels, out_dim), nn.Mish())
+        self.out_dim = out_dim
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        maps = self.body(x)
+        levels = self.fpn({str(i): m for i, m in enumerate(maps)})
+        pooled = [level.mean(dim=(-2, -1)) for level in levels.values()]
+        return self.fuse(torch.cat(pooled, dim=-1))
+
+
+def build_backbone(name: str, pretrained_path: str | None = None, fpn_channels: int = 128) -> nn.Module:
+    """Image encoder by name: one of BACKBONES."""
+    if name == "resnet18":
+        return ResNetEncoder(18, pretrained_path)
+    if name == "resnet34":
+        return ResNetEncoder(34, pretrained_path)
+    if name == "fpn_resnet34":
+        return FPNResNetEncoder(pretrained_path, fpn_channels)
+    raise ValueError(f"encoder.backbone={name!r}; expected one of {BACKBONES}")
+
+
+class Crop(nn.Module):
+    """Random crop per image in training mode, centre crop in evaluation mode."""
+
+    def __init__(self, crop_shape: tuple[int, int]):
+        super().__init__()
+        self.crop_shape = tuple(int(c) for c in crop_shape)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        h, w = x.shape[-2:]
+        ch, cw = self.crop_shape
+        if (ch, cw) == (h, w):
+            return x
+        if not self.training:
+            top, left = (h - ch) // 2, (w - cw) // 2
+            return x[..., top : top + ch, left : left + cw]
+        n = x.shape[0]
+        top = torch.randint(0, h - ch + 1, (n,), device=x.device)
+        left = torch.randint(0, w - cw + 1, (n,), device=x.device)
+        rows = (top[:, None] + torch.arange(ch, device=x.device))[:, :, None]  # (N, ch, 1)
+        cols = (left[:, None] + torch.arange(cw, device=x.device))[:, None, :]  # (N, 1, cw)
+        batch = torch.arange(n, device=x.device)[:, None, None]
+        return x.permute(0, 2, 3, 1)[batch, rows, cols].permute(0, 3, 1, 2)
+
+
+class ObsEncoder(nn.Module):
+    """All cameras (one backbone each, or one shared) + the low-dim state -> (B, To, out_dim)."""
+
+    def __init__(
+        self,
+        shape_meta: Mapping,
+        image_size: tuple[int, int],
+        backbone: str = "resnet18",
+        pretrained_path: str | None = None,
+        share_rgb_model: bool = False,
+        crop_ratio: float = 0.875,
+        imagenet_norm: bool = True,
+        fpn_channels: int = 128,
+        feature_dim: int | None = None,
+    ):
+        super().__init__()
+        obs_meta = shape_meta["obs"]
+        self.rgb_keys = [k for k, m in obs_meta.items() if m["type"] == "rgb"]
+        self.low_dim_keys = [k for k, m in obs_meta.items() if m["type"] == "low_dim"]
+        unknown = [k for k, m in obs_meta.items() if m["type"] not in ("rgb", "low_dim")]
+        if unknown:
+            raise ValueError(f"shape_meta.obs: keys {unknown} have a type other than 'rgb'/'low_dim'")
+        if not 0.0 < crop_ratio <= 1.0:
+            raise ValueError(f"encoder.crop_ratio={crop_ratio}; expected 0 < ratio <= 1")
+        self.image_size = tuple(int(s) for s in image_size)
+        crop_shape = tuple(max(1, round(s * crop_ratio)) for s in self.image_size)
+        self.crop = Crop(crop_shape)
+        self.share_rgb_model = share_rgb_model
+        n_models = 1 if share_rgb_model else len(self.rgb_keys)
+        self.backbones = nn.ModuleList(
+            build_backbone(backbone, pretrained_path, fpn_channels) for _ in range(n_models)
+        )
+        width = self.backbones[0].out_dim
+        # optional per-camera projection: fewer, learned image features next to the low-dim state
+        self.projections = nn.ModuleList(
+            nn.Linear(width, feature_dim) if feature_dim else nn.Identity() for _ in range(n_models)
+        )
+        self.feature_dim = feature_dim or width
+        self.imagenet_norm = imagenet_norm
+        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+        self.low_dim = sum(int(obs_meta[k]["shape"][0]) for k in self.low_dim_keys)
+        self.out_dim = len(self.rgb_keys) * self.feature_dim + self.low_dim
+
+    def _check(self, key: str, x: torch.Tensor) -> None:
+        if x.ndim != 5 or x.shape[2] != 3 or tuple(x.shape[-2:]) != self.image_size:
+            raise ValueError(
+                f"obs[{key!r}] has shape {tuple(x.shape)}; expected (B, To, 3, {self.image_size[0]}, "
+                f"{self.image_size[1]})"
+            )
+
+    def forward(self, obs: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        missing = [k for k in self.rgb_keys + self.low_dim_keys if k not in obs]
+        if missing:
+            raise KeyError(f"observation lacks keys {missing}; has {sorted(obs)}")
+        b, to = obs[(self.rgb_keys + self.low_dim_keys)[0]].shape[:2]
+        features = []
+        for i, key in enumerate(self.rgb_keys):
+            x = obs[key]
+            self._check(key, x)
+            x = self.crop(x.reshape(b * to, *x.shape[2:]))
+            if self.imagenet_norm:
+                x = (x - self.mean) / self.std
+            j = 0 if self.share_rgb_model else i
+            features.append(self.projections[j](self.backbones[j](x)).reshape(b, to, -1))
+        features.extend(obs[k].reshape(b, to, -1) for k in self.low_dim_keys)
+        return torch.cat(features, dim=-1)

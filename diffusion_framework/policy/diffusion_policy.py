@@ -1,0 +1,186 @@
+"""DDPM diffusion policy: observation encoder + denoiser + noise scheduler + normalizer.
+
+Inputs and outputs are RAW (unnormalised, rotation-vector form). Internally, poses are learned in
+a 6-D continuous rotation representation (`rotation_6d=True`) and everything is normalised by the
+`LinearNormalizer` stored in this module's state dict.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from diffusers import DDIMScheduler, DDPMScheduler
+from torch import nn
+
+from diffusion_framework.data.normalizer import LinearNormalizer
+from diffusion_framework.data.rotation import pose9d_to_pose, pose_to_pose9d
+from diffusion_framework.model.encoders import ObsEncoder
+
+POSE_KEY = "robot_eef_pose"
+SCHEDULERS = {"ddpm": DDPMScheduler, "ddim": DDIMScheduler}
+
+
+def pose_pwm_to_learning(x: torch.Tensor) -> torch.Tensor:
+    """(..., 7) pose (rotation vector) + PWM -> (..., 10) pose with 6-D rotation + PWM."""
+    return torch.cat([pose_to_pose9d(x[..., :6]), x[..., 6:]], dim=-1)
+
+
+def learning_to_pose_pwm(x: torch.Tensor) -> torch.Tensor:
+    """(..., 10) -> (..., 7); inverse of `pose_pwm_to_learning`."""
+    return torch.cat([pose9d_to_pose(x[..., :9]), x[..., 9:]], dim=-1)
+
+
+class DiffusionPolicy(nn.Module):
+    """Maps an observation window (B, To, ...) to an action chunk (B, horizon, action_dim)."""
+
+    def __init__(
+        self,
+        shape_meta: Mapping,
+        image_size: tuple[int, int],
+        encoder: Callable[..., ObsEncoder],
+        denoiser: Callable[..., nn.Module],
+        noise_scheduler: DDPMScheduler,
+        horizon: int,
+        n_obs_steps: int,
+        n_action_steps: int,
+        rotation_6d: bool = True,
+        inference_scheduler: str = "ddim",
+        num_inference_steps: int = 10,
+    ):
+        super().__init__()
+        if n_obs_steps - 1 + n_action_steps > horizon:
+            raise ValueError(
+                f"n_obs_steps - 1 + n_action_steps = {n_obs_steps - 1 + n_action_steps} exceeds "
+                f"horizon={horizon}; the executed actions must lie inside the predicted horizon"
+            )
+        self.horizon, self.n_obs_steps, self.n_action_steps = horizon, n_obs_steps, n_action_steps
+        self.rotation_6d = rotation_6d
+        self.action_dim = int(shape_meta["action"]["shape"][0])
+        obs_meta = {k: dict(v) for k, v in shape_meta["obs"].items()}
+        self.low_dim_keys = [k for k, m in obs_meta.items() if m["type"] == "low_dim"]
+        self.rotated_keys = set()
+        if rotation_6d:
+            if self.action_dim != 7:
+                raise ValueError(
+                    f"rotation_6d needs 7-D pose+PWM actions; shape_meta.action.shape={self.action_dim}"
+                )
+            for key in self.low_dim_keys:
+                meta = obs_meta[key]
+                if list(meta.get("keys", []))[:1] == [POSE_KEY] and int(meta["shape"][0]) == 7:
+                    self.rotated_keys.add(key)
+                    meta["shape"] = [10]
+        learning_meta = {"obs": obs_meta, "action": {"shape": [self.learning_action_dim]}}
+        self.encoder = encoder(shape_meta=learning_meta, image_size=image_size)
+        self.denoiser = denoiser(
+            input_dim=self.learning_action_dim, cond_dim=self.encoder.out_dim,
+            horizon=horizon, n_obs_steps=n_obs_steps,
+        )
+        self.normalizer = LinearNormalizer()
+        self.noise_scheduler = noise_scheduler
+        self.set_noise_scheduler(inference_scheduler, num_inference_steps)
+
+    @property
+    def learning_action_dim(self) -> int:
+        return 10 if self.rotation_6d else self.action_dim
+
+    @property
+    def device(self) -> torch.device:
+        return next(self.parameters()).device
+
+    # --- representation and normalisation -------------------------------------------------
+    def _to_learning(self, key: str, x: torch.Tensor) -> torch.Tensor:
+        rotated = key in self.rotated_keys or (key == "action" and self.rotation_6d)
+        return pose_pwm_to_learning(x) if rotated else x
+
+    def fit_normalizer(self, data: Mapping[str, np.ndarray | torch.Tensor], mode: str = "limits") -> None:
+        """Fit on RAW arrays: "action" (N, action_dim) and every low-dim obs key (N, dim)."""
+        missing = [k for k in ["action", *self.low_dim_keys] if k not in data]
+        if missing:
+            raise KeyError(f"fit_normalizer: missing {missing}; got {sorted(data)}")
+        learning = {
+            k: self._to_learning(k, torch.as_tensor(np.asarray(data[k]), dtype=torch.float32))
+            for k in ["action", *self.low_dim_keys]
+        }
+        self.normalizer.fit(learning, mode=mode)
+        self.normalizer.to(self.device)
+
+    def _prepare_obs(self, obs: Mapping) -> dict[str, torch.Tensor]:
+        """RAW obs dict (B, To, ...) -> tensors on this device with low-dim keys normalised."""
+        out = {}
+        for key in self.encoder.rgb_keys + self.low_dim_keys:
+            if key not in obs:
+                raise KeyError(f"observation lacks {key!r}; has {sorted(obs)}")
+            x = torch.as_tensor(obs[key], dtype=torch.float32, device=self.device)
+            if x.ndim < 3 or x.shape[1] != self.n_obs_steps:
+                raise ValueError(
+                    f"obs[{key!r}] has shape {tuple(x.shape)}; expected (B, n_obs_steps={self.n_obs_steps}, ...)"
+                )
+            if key in self.low_dim_keys:
+                x = self.normalizer[key].normalize(self._to_learning(key, x))
+            out[key] = x
+        return out
+
+    def encode_obs(self, obs: Mapping) -> torch.Tensor:
+        """RAW obs dict (B, To, ...) -> condition (B, To, encoder.out_dim)."""
+        return self.encoder(self._prepare_obs(obs))
+
+    # --- training -------------------------------------------------------------------------
+    def compute_loss(self, batch: Mapping) -> torch.Tensor:
+        """Denoising loss on a batch {"obs": {...}, "action": (B, horizon, action_dim)} (RAW)."""
+        cond = self.encode_obs(batch["obs"])
+        action = torch.as_tensor(batch["action"], dtype=torch.float32, device=self.device)
+        if action.shape[1:] != (self.horizon, self.action_dim):
+            raise ValueError(
+                f"batch['action'] has shape {tuple(action.shape)}; expected (B, {self.horizon}, {self.action_dim})"
+            )
+        x0 = self.normalizer["action"].normalize(self._to_learning("action", action))
+        noise = torch.randn_like(x0)
+        sched = self.noise_scheduler
+        t = torch.randint(0, sched.config.num_train_timesteps, (x0.shape[0],), device=x0.device)
+        noisy = sched.add_noise(x0, noise, t)
+        pred = self.denoiser(noisy, t, cond)
+        kind = sched.config.prediction_type
+        if kind == "epsilon":
+            target = noise
+        elif kind == "sample":
+            target = x0
+        elif kind == "v_prediction":
+            target = sched.get_velocity(x0, noise, t)
+        else:
+            raise ValueError(f"noise_scheduler.prediction_type={kind!r} is not supported")
+        return F.mse_loss(pred.float(), target)
+
+    # --- inference ------------------------------------------------------------------------
+    def set_noise_scheduler(self, kind: str = "ddim", num_inference_steps: int = 10) -> None:
+        """Choose the sampler used by `predict_action`: DDPM or DDIM with any step count."""
+        if kind not in SCHEDULERS:
+            raise ValueError(f"noise scheduler kind={kind!r}; expected one of {sorted(SCHEDULERS)}")
+        n_train = self.noise_scheduler.config.num_train_timesteps
+        if not 1 <= int(num_inference_steps) <= n_train:
+            raise ValueError(f"num_inference_steps={num_inference_steps}; expected 1..{n_train}")
+        scheduler = SCHEDULERS[kind].from_config(self.noise_scheduler.config)
+        scheduler.set_timesteps(int(num_inference_steps))
+        self.inference_kind, self.num_inference_steps = kind, int(num_inference_steps)
+        self.inference_scheduler = scheduler
+
+    @torch.no_grad()
+    def predict_action(self, obs: Mapping, generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
+        """RAW obs (B, To, ...) -> {"action": (B, n_action_steps, 7), "action_pred": (B, horizon, 7)}.
+
+        Index k of "action" is meant for the control step after obs step To-1+k, i.e. the
+        first action is for the next step. The encoder runs once; only the denoiser loops.
+        """
+        cond = self.encode_obs(obs)
+        shape = (cond.shape[0], self.horizon, self.learning_action_dim)
+        trajectory = torch.randn(shape, generator=generator, device=self.device)
+        sched = self.inference_scheduler
+        for t in sched.timesteps:
+            model_output = self.denoiser(trajectory, t.to(self.device), cond)
+            trajectory = sched.step(model_output.float(), t, trajectory, generator=generator).prev_sample
+        action_pred = self.normalizer["action"].unnormalize(trajectory)
+        if self.rotation_6d:
+            action_pred = learning_to_pose_pwm(action_pred)
+        start = self.n_obs_steps - 1
+        return {"action": action_pred[:, start : start + self.n_action_steps], "action_pred": action_pred}

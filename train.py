@@ -1,0 +1,14 @@
+"""Train a diffusion policy: `python train.py task=pick_place encoder=fpn_resnet34 denoiser=transformer`."""
+import hydra
+from omegaconf import DictConfig
+
+import workspaces.base_workspace  # noqa: F401  (registers the run-dir resolver before Hydra starts)
+
+
+@hydra.main(version_base="1.3", config_path="conf", config_name="train")
+def main(cfg: DictConfig) -> None:
+    hydra.utils.get_class(cfg._target_)(cfg).run()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,249 @@
+"""Training loop of the diffusion policy: data, optimiser, EMA, validation, checkpoints, resume."""
+from __future__ import annotations
+
+import logging
+import math
+import os
+from typing import Any
+
+import hydra
+import numpy as np
+import torch
+from diffusers.optimization import get_scheduler
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf, open_dict
+from torch.utils.data import DataLoader
+from tqdm.auto import tqdm
+
+from diffusion_framework.common.checkpoint import load_checkpoint
+from diffusion_framework.common.logging import RunLogger
+from diffusion_framework.data.dataset import EpisodeDataset
+from diffusion_framework.model.ema import EMA
+from diffusion_framework.policy.diffusion_policy import DiffusionPolicy
+from workspaces.base_workspace import BaseWorkspace, seed_everything, task_names_from_overrides
+
+log = logging.getLogger(__name__)
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+def to_device(batch: Any, device: torch.device) -> Any:
+    if isinstance(batch, dict):
+        return {k: to_device(v, device) for k, v in batch.items()}
+    return batch.to(device, non_blocking=True)
+
+
+def run_name(output_dir: str) -> str:
+    """wandb name of a run: its dir under outputs/train (task/encoder-denoiser/time), else the dir name."""
+    rel = os.path.relpath(output_dir, os.path.join("outputs", "train"))
+    return os.path.basename(os.path.normpath(output_dir)) if rel.startswith("..") else rel
+
+
+def dataset_paths(cfg: DictConfig) -> list[str]:
+    """Replay buffers to train on: training.dataset_paths, else each task of `task=[a,b]`, else the task's."""
+    if cfg.training.dataset_paths:
+        return [str(p) for p in cfg.training.dataset_paths]
+    names = task_names_from_overrides(HydraConfig.get().overrides.task) if HydraConfig.initialized() else None
+    if not names:
+        return [str(cfg.task.dataset_path)]
+    main = [s for s in HydraConfig.get().runtime.config_sources if s.provider == "main"][0]
+    config_dir = main.path.removeprefix("file://")
+    paths = []
+    for name in names:
+        task = OmegaConf.load(os.path.join(config_dir, "task", f"{name}.yaml"))
+        if OmegaConf.to_container(task.shape_meta) != OmegaConf.to_container(cfg.task.shape_meta):
+            raise ValueError(f"task={names}: conf/task/{name}.yaml has a different shape_meta; "
+                             "tasks trained together must share observation and action shapes")
+        paths.append(str(task.dataset_path))
+    return paths
+
+
+class TrainDiffusionWorkspace(BaseWorkspace):
+    """`run()` trains `cfg.policy` on the task's replay buffer(s) and writes checkpoints."""
+
+    def __init__(self, cfg: DictConfig, output_dir: str | None = None):
+        super().__init__(cfg, output_dir)
+        seed_everything(cfg.seed)
+        self.device = resolve_device(cfg.training.device)
+        self.model: DiffusionPolicy = hydra.utils.instantiate(cfg.policy).to(self.device)
+        self.ema = EMA(self.model, **cfg.ema) if cfg.training.use_ema else None
+        self.optimizer = torch.optim.AdamW(self.model.parameters(), lr=cfg.optimizer.lr,
+                                           betas=tuple(cfg.optimizer.betas), eps=cfg.optimizer.eps,
+                                           weight_decay=cfg.optimizer.weight_decay)
+        self.loader_generator = torch.Generator()
+        self.lr_scheduler = None  # needs the number of batches per epoch; built in run()
+        self.amp = bool(cfg.training.amp) and self.device.type == "cuda"
+
+    @property
+    def eval_policy(self) -> DiffusionPolicy:
+        return self.ema.model if self.ema is not None else self.model
+
+    # --- checkpoint contents --------------------------------------------------------------
+    def _register_state(self) -> None:
+        self.stateful = {"model": self.model, "optimizer": self.optimizer, "lr_scheduler": self.lr_scheduler}
+        if self.ema is not None:
+            self.stateful["ema_model"] = self.ema.model
+
+    def extra_state(self) -> dict[str, Any]:
+        state = super().extra_state()
+        state["ema_step"] = self.ema.optimization_step if self.ema is not None else None
+        state["loader_generator"] = self.loader_generator.get_state()
+        return state
+
+    def load_extra_state(self, payload: dict[str, Any]) -> None:
+        super().load_extra_state(payload)
+        if self.ema is not None:
+            self.ema.optimization_step = int(payload["ema_step"])
+        self.loader_generator.set_state(payload["loader_generator"])
+
+    # --- setup ----------------------------------------------------------------------------
+    def _datasets(self) -> tuple[EpisodeDataset, EpisodeDataset]:
+        cfg = self.cfg
+        paths = dataset_paths(cfg)
+        with open_dict(cfg):
+            cfg.training.dataset_paths = paths  # recorded in every checkpoint
+        common = dict(
+            shape_meta=OmegaConf.to_container(cfg.task.shape_meta, resolve=True),
+            horizon=cfg.horizon, n_obs_steps=cfg.n_obs_steps, n_action_steps=cfg.n_action_steps,
+            val_ratio=cfg.dataset.val_ratio, seed=cfg.seed,
+            filters=OmegaConf.to_container(cfg.dataset.filters) if cfg.dataset.filters else None,
+            in_memory=cfg.dataset.in_memory,
+        )
+        train_set = EpisodeDataset(paths, split="train", **common)
+        self._check_images(train_set[0], paths)
+        return train_set, EpisodeDataset(paths, split="val", **common)
+
+    def _check_images(self, sample: dict, paths: list[str]) -> None:
+        """Fail before training if the buffers' images do not have the configured size."""
+        expected = self.model.encoder.image_size
+        for key in self.model.encoder.rgb_keys:
+            got = tuple(sample["obs"][key].shape[-2:])
+            if got != expected:
+                raise ValueError(f"{paths}: '{key}' images are {got[0]}x{got[1]} but task.image_size="
+                                 f"{list(expected)}; set task.image_size to the recorded size")
+
+    def _loaders(self, train_set: EpisodeDataset, val_set: EpisodeDataset) -> tuple[DataLoader, DataLoader | None]:
+        cfg = self.cfg
+        pin = bool(cfg.dataloader.pin_memory) and self.device.type == "cuda"
+        train = DataLoader(train_set, batch_size=cfg.dataloader.batch_size, shuffle=True,
+                           num_workers=cfg.dataloader.num_workers, pin_memory=pin,
+                           generator=self.loader_generator, drop_last=len(train_set) > cfg.dataloader.batch_size)
+        val = None
+        if len(val_set) > 0:
+            val = DataLoader(val_set, batch_size=cfg.val_dataloader.batch_size, shuffle=False,
+                             num_workers=cfg.val_dataloader.num_workers, pin_memory=pin)
+        return train, val
+
+    def _fit_normalizer(self, train_set: EpisodeDataset) -> None:
+        data = {"action": train_set.get_all_actions()}
+        data.update({key: train_set.get_all_obs(key) for key in self.model.low_dim_keys})
+        self.model.fit_normalizer(data, mode=self.cfg.dataset.normalizer_mode)
+
+    def _init_from(self, path: str) -> None:
+        """Start from another run's weights (model + EMA); optimiser and epochs start fresh."""
+        payload = load_checkpoint(path)
+        try:
+            self.model.load_state_dict(payload["model"])
+            if self.ema is not None:
+                self.ema.model.load_state_dict(payload.get("ema_model") or payload["model"])
+        except RuntimeError as exc:
+            raise ValueError(f"training.init_from={path}: its architecture does not match this config: {exc}") from exc
+
+    # --- loop -----------------------------------------------------------------------------
+    def train_step(self, batch: dict) -> float:
+        with torch.autocast("cuda", dtype=torch.bfloat16, enabled=self.amp):
+            loss = self.model.compute_loss(to_device(batch, self.device))
+        loss.backward()
+        if self.cfg.training.grad_clip_norm:
+            torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.training.grad_clip_norm)
+        self.optimizer.step()
+        self.optimizer.zero_grad(set_to_none=True)
+        if self.lr_scheduler is not None:  # None only outside run() (benchmarks)
+            self.lr_scheduler.step()
+        if self.ema is not None:
+            self.ema.step(self.model)
+        self.global_step += 1
+        return loss.item()
+
+    @torch.no_grad()
+    def validate(self, loader: DataLoader) -> dict[str, float]:
+        """Val loss over the val set and action MSE (RAW units) of predict_action on a few batches."""
+        policy = self.eval_policy.eval()
+        losses, errors = [], []
+        for i, batch in enumerate(loader):
+            batch = to_device(batch, self.device)
+            with torch.autocast("cuda", dtype=torch.bfloat16, enabled=self.amp):
+                losses.append(policy.compute_loss(batch).item())
+                if i < self.cfg.training.val_mse_batches:
+                    pred = policy.predict_action(batch["obs"])["action_pred"]
+                    errors.append(torch.mean((pred.float() - batch["action"]) ** 2).item())
+        return {"val_loss": float(np.mean(losses)), "val_action_mse": float(np.mean(errors))}
+
+    def setup(self) -> None:
+        """Data, LR schedule, and the starting state: resumed, initialised from a run, or fresh."""
+        cfg = self.cfg
+        self.train_set, self.val_set = self._datasets()
+        self.train_loader, self.val_loader = self._loaders(self.train_set, self.val_set)
+        self.lr_scheduler = get_scheduler(
+            cfg.training.lr_scheduler, self.optimizer, num_warmup_steps=cfg.training.lr_warmup_steps,
+            num_training_steps=cfg.training.num_epochs * len(self.train_loader),
+        )
+        self._register_state()
+        latest = self.checkpoint_path("latest")
+        if cfg.training.resume and os.path.isfile(latest):
+            self.load_checkpoint(latest)
+            self.model.to(self.device)  # normalizer keys are rebuilt on the CPU by load_state_dict
+            if self.ema is not None:
+                self.ema.model.to(self.device)
+            log.info("resumed from %s at epoch %d, step %d", latest, self.epoch, self.global_step)
+            return
+        if cfg.training.resume:
+            log.warning("training.resume=true but %s does not exist; starting fresh", latest)
+        if cfg.training.init_from:
+            self._init_from(cfg.training.init_from)
+        self._fit_normalizer(self.train_set)
+        if self.ema is not None:
+            self.ema.model.normalizer.load_state_dict(self.model.normalizer.state_dict())
+            self.ema.model.to(self.device)
+
+    def run(self) -> None:
+        """Train until training.num_epochs (or training.stop_after_epoch), checkpointing each epoch."""
+        cfg = self.cfg
+        self.setup()
+        name = cfg.logging.name or run_name(self.output_dir)
+        logger = RunLogger(self.output_dir, mode=cfg.logging.mode, project=cfg.logging.project, name=name,
+                           config=OmegaConf.to_container(cfg, resolve=True), run_id=self.wandb_run_id)
+        self.wandb_run_id = logger.run_id
+        last_epoch = min(cfg.training.num_epochs, cfg.training.stop_after_epoch or math.inf)
+        try:
+            for epoch in range(self.epoch, last_epoch):
+                self._run_epoch(epoch, logger)
+        finally:
+            logger.finish()
+
+    def _run_epoch(self, epoch: int, logger: RunLogger) -> None:
+        cfg = self.cfg
+        # The batch order depends on (seed, epoch) only, so a resumed run sees the same batches.
+        self.loader_generator.manual_seed(cfg.seed * 1_000_003 + epoch)
+        self.model.train()
+        losses = []
+        bar = tqdm(self.train_loader, desc=f"epoch {epoch + 1}/{cfg.training.num_epochs}", leave=False)
+        for batch in bar:
+            loss = self.train_step(batch)
+            losses.append(loss)
+            logger.log({"train_loss": loss, "lr": self.lr_scheduler.get_last_lr()[0]}, step=self.global_step)
+            bar.set_postfix(loss=f"{loss:.4f}")
+        self.epoch = epoch + 1
+        metrics = {"epoch": self.epoch, "train_loss_epoch": float(np.mean(losses))}
+        if self.val_loader is not None and self.epoch % cfg.training.val_every == 0:
+            metrics.update(self.validate(self.val_loader))
+        logger.log(metrics, step=self.global_step)
+        log.info("epoch %d: %s", self.epoch, {k: round(v, 5) for k, v in metrics.items()})
+        paths = [self.checkpoint_path("latest")]
+        if self.epoch % cfg.training.checkpoint_every == 0 or self.epoch == cfg.training.num_epochs:
+            paths.insert(0, self.checkpoint_path(str(self.epoch)))
+        self.save_checkpoint(paths)
