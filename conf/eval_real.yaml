@@ -1,0 +1,38 @@
+# Evaluate every checkpoint of a training run and score it by the Voting Positive Rate.
+#   python eval_real.py env=sim run_dir=outputs/train/pick_place/resnet18-transformer/<time>
+#   python eval_real.py run_dir=<run> 'checkpoints=[<run>/checkpoints/epoch=0300.ckpt]' n_trials=10
+#   python eval_real.py env=real ballot=terminal run_dir=<run> 'evaluators=[ann,bob,cy,dee]'
+# Re-running the same command resumes after the last complete trial.
+defaults:
+  - env: sim
+  - ballot: sim
+  - _self_
+
+run_dir: ???               # a train.py run dir (its checkpoints/*.ckpt are swept)
+checkpoints: null          # instead: a glob or a list of paths/globs (relative to run_dir or cwd)
+eval_dir: ${run_dir}/eval   # votes.sqlite, trials/, report.md, best.ckpt
+cases: null                # default: every case of the task, e.g. [0, 3]
+n_trials: 5                # per case (the paper: 5)
+evaluators: [evaluator_1, evaluator_2, evaluator_3, evaluator_4]   # the paper: four
+seed: 0                    # trial seeds derive from (seed, checkpoint, case, trial)
+
+policy:
+  use_ema: true
+  scheduler: ddim          # ddim | ddpm
+  num_inference_steps: 10
+  device: cpu
+
+rollout:
+  time_limit_s: null       # default: the task's sim.time_limit_s
+  latency_s: 0.0           # added to every action's due time (obs_time + (k+1)/control_hz + latency)
+  record_video: true       # every trial as an episode of <eval_dir>/rollouts.zarr + an mp4 per camera
+
+stop_key: s                # key that ends a trial early (read only when stdin is a terminal); null: none
+progress: true
+
+hydra:
+  run:
+    dir: ${eval_dir}
+  output_subdir: .hydra_eval
+  job:
+    chdir: false

@@ -1,0 +1,108 @@
+"""Ballots: how an evaluator's vote on one trial is obtained.
+
+- ``TerminalBallot`` (hardware): each evaluator in turn types y/n; the key is not echoed and
+  nobody's vote is shown, so the next evaluator cannot see it.
+- ``SimBallot`` (simulation): a panel of simulated evaluators who judge from the task's
+  success predicate and err with their own probability. Every vote comes from a random
+  stream seeded by (ballot seed, evaluator, trial), so a resumed evaluation casts exactly
+  the votes an uninterrupted one would.
+"""
+from __future__ import annotations
+
+import getpass
+import hashlib
+import sys
+from dataclasses import dataclass
+from typing import Any, Callable, Mapping, Protocol, Sequence
+
+import numpy as np
+
+from diffusion_framework.eval.votes import TrialKey
+
+
+@dataclass(frozen=True)
+class TrialForVote:
+    """What an evaluator is asked about: which trial, and (sim only) the predicate's verdict."""
+
+    key: TrialKey
+    success: bool | None = None
+    record_dir: str | None = None
+
+
+class Ballot(Protocol):
+    def vote(self, evaluator: str, trial: TrialForVote) -> bool: ...
+
+
+def stable_int(*parts: object) -> int:
+    """A 64-bit integer from the parts, identical across processes (unlike ``hash``)."""
+    digest = hashlib.sha256("\x1f".join(str(p) for p in parts).encode()).digest()
+    return int.from_bytes(digest[:8], "little")
+
+
+class SimBallot:
+    """Simulated evaluators: the truth is the success predicate, flipped with each one's error rate."""
+
+    def __init__(self, evaluators: Sequence[str], error_rate: float = 0.0,
+                 error_rates: Mapping[str, float] | None = None, seed: int = 0) -> None:
+        rates = {e: float(error_rate) for e in evaluators}
+        unknown = set(error_rates or {}) - set(rates)
+        if unknown:
+            raise ValueError(f"SimBallot: error_rates names unknown evaluators {sorted(unknown)}; "
+                             f"the panel is {list(evaluators)}")
+        rates.update({e: float(r) for e, r in (error_rates or {}).items()})
+        bad = {e: r for e, r in rates.items() if not 0.0 <= r <= 1.0}
+        if bad:
+            raise ValueError(f"SimBallot: error rates must lie in [0, 1], got {bad}")
+        self.error_rates = rates
+        self.seed = int(seed)
+
+    def vote(self, evaluator: str, trial: TrialForVote) -> bool:
+        if evaluator not in self.error_rates:
+            raise KeyError(f"SimBallot: {evaluator!r} is not on the panel {list(self.error_rates)}")
+        if trial.success is None:
+            raise ValueError(f"SimBallot: {trial.key} has no success predicate verdict; "
+                             "the simulated ballot needs the sim env (use ballot=terminal on hardware)")
+        k = trial.key
+        rng = np.random.default_rng(stable_int(self.seed, evaluator, k.checkpoint, k.case, k.trial))
+        mistaken = rng.random() < self.error_rates[evaluator]
+        return bool(trial.success) != bool(mistaken)
+
+
+YES = {"y", "yes", "1", "+", "p"}
+NO = {"n", "no", "0", "-", "f"}
+CLEAR = "\033[2J\033[H"
+
+
+class TerminalBallot:
+    """People at the robot vote in turn; typed keys are hidden and no vote is ever displayed."""
+
+    def __init__(self, prompt: Callable[[str], str] = getpass.getpass,
+                 show: Callable[[str], Any] | None = None, clear_screen: bool = True) -> None:
+        self.prompt = prompt
+        self.show = show or (lambda text: sys.stderr.write(text + "\n"))
+        self.clear_screen = clear_screen
+
+    def vote(self, evaluator: str, trial: TrialForVote) -> bool:
+        if self.clear_screen:
+            self.show(CLEAR)
+        recording = f" (recording: {trial.record_dir})" if trial.record_dir else ""
+        self.show(f"{trial.key}{recording}: {evaluator}, did the robot complete the task? "
+                  "Type y (success) or n (failure) and Enter; the key is not shown.")
+        while True:
+            answer = self.prompt(f"{evaluator} [y/n]: ").strip().lower()
+            if answer in YES or answer in NO:
+                break
+            self.show(f"{answer!r} is not a vote; type y or n.")
+        self.show(f"Thank you, {evaluator}. Vote recorded; please hand over to the next evaluator.")
+        return answer in YES
+
+
+def make_ballot(cfg: Mapping[str, Any], evaluators: Sequence[str]) -> Ballot:
+    """Build the ballot named by ``cfg["kind"]`` (conf/ballot/*.yaml)."""
+    kind = cfg.get("kind")
+    if kind == "sim":
+        return SimBallot(evaluators, error_rate=cfg.get("error_rate", 0.0),
+                         error_rates=dict(cfg.get("error_rates") or {}), seed=cfg.get("seed", 0))
+    if kind == "terminal":
+        return TerminalBallot(clear_screen=bool(cfg.get("clear_screen", True)))
+    raise ValueError(f"ballot.kind must be 'sim' or 'terminal', got {kind!r}")

@@ -1,0 +1,141 @@
+"""Evaluate a training run: sweep its checkpoints through a RobotEnv, vote, write the report.
+
+``evaluate(cfg)`` is what ``eval_real.py`` calls with the composed ``conf/eval_real.yaml``.
+"""
+from __future__ import annotations
+
+import logging
+import os
+from typing import Any, Callable, Mapping
+
+from omegaconf import DictConfig, OmegaConf
+
+from diffusion_framework.eval.ballot import make_ballot
+from diffusion_framework.eval.report import CheckpointInfo, architecture_label, markdown_table, write_report
+from diffusion_framework.eval.rollout import RolloutConfig, StopKey, run_rollout
+from diffusion_framework.eval.sweep import RolloutResult, TrialSpec, find_checkpoints, run_sweep
+from diffusion_framework.eval.votes import FILENAME, VoteStore
+
+log = logging.getLogger(__name__)
+DENOISER_NAMES = {"ConditionalUnet1D": "unet", "TransformerDenoiser": "transformer"}
+
+
+def _plain(node: Any) -> Any:
+    return OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node
+
+
+def run_description(train_cfg: Mapping[str, Any]) -> dict[str, Any]:
+    """Task, architecture and demo count of a training run, from a checkpoint's config."""
+    encoder = (train_cfg.get("encoder") or {}).get("backbone")
+    target = str((train_cfg.get("denoiser") or {}).get("_target_", ""))
+    denoiser = DENOISER_NAMES.get(target.rsplit(".", 1)[-1], target.rsplit(".", 1)[-1] or None)
+    return {"task": train_cfg["task"]["name"], "encoder": encoder, "denoiser": denoiser,
+            "architecture": architecture_label(encoder, denoiser), "n_demos": count_demos(train_cfg)}
+
+
+def count_demos(train_cfg: Mapping[str, Any]) -> int | None:
+    """Episodes the run was trained on (train + val, after its filters); None if the data is gone."""
+    from diffusion_framework.data.dataset import select_episodes
+    from diffusion_framework.data.replay_buffer import ReplayBuffer
+
+    training = train_cfg.get("training") or {}
+    paths = training.get("dataset_paths") or [train_cfg["task"].get("dataset_path")]
+    filters = (train_cfg.get("dataset") or {}).get("filters")
+    total = 0
+    for path in paths:
+        if not path or not os.path.exists(path):
+            log.warning("demo count unknown: training data %s is not here", path)
+            return None
+        with ReplayBuffer.open(path, mode="r") as rb:
+            total += len(select_episodes(rb.episode_metas(), filters))
+    return total
+
+
+class PolicyTrialRunner:
+    """Runs trials with the policy of the trial's checkpoint (loaded once, EMA weights, chosen sampler)."""
+
+    def __init__(self, env, load: Callable[[str], tuple[Any, Any]], rollout: RolloutConfig,
+                 shape_meta: Mapping[str, Any], stop_key: str | None = None,
+                 ready: Callable[[TrialSpec], None] | None = None) -> None:
+        self.env, self.load, self.rollout = env, load, rollout
+        self.shape_meta = shape_meta
+        self.stop_key = stop_key
+        self.ready = ready
+        self._path: str | None = None
+        self._policy = None
+
+    def policy(self, ckpt: CheckpointInfo):
+        if ckpt.path != self._path:
+            self._policy, cfg = self.load(ckpt.path)
+            expected = OmegaConf.create(dict(self.shape_meta))
+            if OmegaConf.to_container(cfg.task.shape_meta, resolve=True) != OmegaConf.to_container(expected):
+                raise ValueError(f"{ckpt.path}: its task.shape_meta differs from the first checkpoint's; "
+                                 "checkpoints of one sweep must share observations and actions")
+            self._path = ckpt.path
+        return self._policy
+
+    def __call__(self, spec: TrialSpec) -> RolloutResult:
+        policy = self.policy(spec.checkpoint)
+        if self.ready is not None:
+            self.ready(spec)
+        meta = {"operator": f"policy:{spec.key.checkpoint}", "trial": spec.key.trial, "attempt": spec.attempt,
+                "seed": spec.seed, "checkpoint_path": spec.checkpoint.path}
+        with StopKey(self.stop_key or "") as stop:
+            return run_rollout(self.env, policy, self.shape_meta, spec.key.case, self.rollout, seed=spec.seed,
+                               record_dir=spec.record_dir, episode_meta=meta,
+                               should_stop=stop if self.stop_key else None)
+
+
+def _hardware_ready(spec: TrialSpec) -> None:
+    input(f"\n{spec.key}: arrange case {spec.key.case}, then press Enter to start the robot "
+          "(press the stop key to end the trial early) ")
+
+
+def evaluate(cfg: DictConfig) -> dict[str, Any]:
+    """Sweep, vote and report; returns the summary written to ``<eval_dir>/summary.json``."""
+    from diffusion_framework.common.checkpoint import load_checkpoint
+    from diffusion_framework.env.factory import make_env
+    from diffusion_framework.policy.loading import load_policy
+
+    checkpoints = find_checkpoints(cfg.run_dir, _plain(cfg.checkpoints))
+    eval_dir = cfg.eval_dir or os.path.join(str(cfg.run_dir), "eval")
+    train_cfg = OmegaConf.create(load_checkpoint(checkpoints[0].path)["cfg"])
+    env_cfg = OmegaConf.merge(cfg.env, {"n_obs_steps": int(train_cfg.n_obs_steps)})
+    evaluators = [str(e) for e in cfg.evaluators]
+    pcfg = cfg.policy
+
+    def load(path: str):
+        policy, policy_cfg = load_policy(path, use_ema=bool(pcfg.use_ema), device=str(pcfg.device))
+        policy.set_noise_scheduler(str(pcfg.scheduler), int(pcfg.num_inference_steps))
+        return policy, policy_cfg
+
+    episodes_path = os.path.join(eval_dir, "rollouts.zarr") if cfg.rollout.record_video else None
+    with make_env(env_cfg, train_cfg.task, replay_buffer_path=episodes_path) as env:
+        task = env.task
+        cases = [int(c) for c in _plain(cfg.cases)] if cfg.cases is not None else list(range(task.n_cases))
+        bad = [c for c in cases if not 0 <= int(c) < task.n_cases]
+        if bad:
+            raise ValueError(f"cases={cases}: {bad} not in 0..{task.n_cases - 1} (task {task.name})")
+        rollout = RolloutConfig(
+            time_limit_s=float(cfg.rollout.time_limit_s or task.time_limit_s),
+            latency_s=float(cfg.rollout.latency_s), episodes_path=episodes_path)
+        protocol = {"seed": int(cfg.seed), "ballot": _plain(cfg.ballot), "policy": _plain(pcfg),
+                    "time_limit_s": rollout.time_limit_s, "latency_s": rollout.latency_s,
+                    "env": _plain(env_cfg)}
+        runner = PolicyTrialRunner(env, load, rollout, _plain(train_cfg.task.shape_meta), stop_key=cfg.stop_key,
+                                   ready=_hardware_ready if env.world is None else None)
+        ballot = make_ballot(_plain(cfg.ballot), evaluators)
+        log.info("evaluating %d checkpoints x %d cases x %d trials into %s",
+                 len(checkpoints), len(cases), cfg.n_trials, eval_dir)
+        with VoteStore(os.path.join(eval_dir, FILENAME), evaluators, protocol) as store:
+            table = run_sweep(checkpoints, cases, int(cfg.n_trials), store=store, ballot=ballot, run_trial=runner,
+                              eval_dir=eval_dir, seed=int(cfg.seed), progress=bool(cfg.progress))
+    info = {"run_dir": str(cfg.run_dir), **run_description(_plain(train_cfg)), "evaluators": evaluators,
+            "ballot": str(cfg.ballot.kind), "n_trials": int(cfg.n_trials), "cases": cases,
+            "policy": f"{'EMA' if pcfg.use_ema else 'raw'} weights, {pcfg.scheduler} {pcfg.num_inference_steps} steps",
+            "time_limit_s": rollout.time_limit_s}
+    summary = write_report(eval_dir, table, checkpoints, info)
+    best = summary["best"]
+    log.info("VPR per checkpoint and case:\n%s\nbest: %s\nreport: %s", markdown_table(table, checkpoints),
+             best["note"] if best else "none (no complete trial)", os.path.join(eval_dir, "report.md"))
+    return summary

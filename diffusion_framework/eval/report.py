@@ -1,0 +1,289 @@
+"""Results a person can use: VPR tables, the VPR-vs-epoch plot, the best checkpoint, Table I.
+
+Per evaluation (eval dir): ``report.md``, ``vpr.csv``, ``vpr_vs_epoch.png``, ``best.ckpt``
+(a link to, or copy of, the best checkpoint) and ``summary.json``.
+Across runs: ``python -m diffusion_framework.eval.report outputs/`` gathers every
+``summary.json`` below a folder into the paper's Table I layout (task x architecture,
+best-checkpoint VPR, demo count) and writes ``table1.md`` / ``table1.csv`` there.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import glob
+import json
+import os
+import shutil
+import sys
+from dataclasses import dataclass
+from typing import Any, Mapping, Sequence
+
+from diffusion_framework.eval.vpr import Rate, VPRTable, wilson_interval
+
+SUMMARY_KIND = "vpr_eval_summary"
+
+
+def small_sample_note(n_per_case: int | None) -> str:
+    """How wide a single case's Wilson interval gets with this many trials: a caution to readers."""
+    text = "Intervals are Wilson 95%."
+    if n_per_case:
+        width = max(hi - lo for lo, hi in (wilson_interval(k, n_per_case) for k in range(n_per_case + 1)))
+        text += (f" With {n_per_case} trials per case a single case's interval is up to {width:.2f} wide: "
+                 "read single cases as rough, and checkpoints whose intervals overlap as not clearly different.")
+    return text
+ENCODER_LABELS = {"resnet18": "Res18", "resnet34": "Res34", "fpn_resnet34": "FPN"}
+DENOISER_LABELS = {"unet": "UNet", "transformer": "TF"}
+PAPER_ARCHITECTURES = ["Res18/UNet", "Res18/TF", "Res34/TF", "FPN/TF"]
+
+
+@dataclass(frozen=True)
+class CheckpointInfo:
+    """What the report needs to know about a checkpoint: its name, file and epoch."""
+
+    name: str
+    path: str
+    epoch: int | None
+
+
+def architecture_label(encoder: str | None, denoiser: str | None) -> str:
+    """'Res18/UNet' style label of Table I; unknown names are shown as they are."""
+    enc = ENCODER_LABELS.get(str(encoder), str(encoder))
+    den = DENOISER_LABELS.get(str(denoiser), str(denoiser))
+    return f"{enc}/{den}"
+
+
+def _fmt(rate: Rate | None) -> str:
+    if rate is None:
+        return "-"
+    lo, hi = rate.interval
+    return f"{rate.positives}/{rate.n} = {rate.value:.2f} [{lo:.2f}, {hi:.2f}]"
+
+
+def _order_key(ckpt: CheckpointInfo, index: int) -> tuple:
+    return (ckpt.epoch if ckpt.epoch is not None else -1, index)
+
+
+def choose_best(table: VPRTable, checkpoints: Sequence[CheckpointInfo]) -> dict[str, Any] | None:
+    """Highest VPR wins; among equal VPRs the later epoch (later in the list without epochs)."""
+    order = {c.name: i for i, c in enumerate(checkpoints)}
+    scored = [c for c in checkpoints if c.name in table.per_checkpoint]
+    if not scored:
+        return None
+
+    def score(c: CheckpointInfo) -> tuple:
+        rate = table.per_checkpoint[c.name]
+        return (rate.positives / rate.n, _order_key(c, order[c.name]))
+
+    best = max(scored, key=score)
+    top = table.per_checkpoint[best.name].value
+    tied = [c.name for c in scored if c.name != best.name and table.per_checkpoint[c.name].value == top]
+    if tied:
+        note = (f"{best.name} ties with {', '.join(tied)} at VPR {top:.2f}; "
+                "the tie is broken by taking the later epoch")
+    else:
+        note = f"{best.name} has the highest VPR ({top:.2f})"
+    return {"checkpoint": best.name, "path": best.path, "epoch": best.epoch,
+            **table.per_checkpoint[best.name].as_dict(), "tied_with": tied,
+            "tie_broken_by_later_epoch": bool(tied), "note": note}
+
+
+def link_best(best_path: str, eval_dir: str) -> str:
+    """Point ``eval_dir/best.ckpt`` at the best checkpoint (a relative symlink, else a copy)."""
+    target = os.path.join(eval_dir, "best.ckpt")
+    tmp = target + ".tmp"
+    if os.path.lexists(tmp):
+        os.remove(tmp)
+    try:
+        os.symlink(os.path.relpath(os.path.abspath(best_path), os.path.abspath(eval_dir)), tmp)
+    except OSError:
+        shutil.copyfile(best_path, tmp)
+    os.replace(tmp, target)  # atomic: best.ckpt is never half-written
+    return target
+
+
+def write_csv(path: str, rows: Sequence[Mapping[str, Any]]) -> None:
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else ["empty"])
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def _csv_rows(table: VPRTable, checkpoints: Sequence[CheckpointInfo]) -> list[dict]:
+    rows = []
+    for ckpt in checkpoints:
+        if ckpt.name not in table.per_checkpoint:
+            continue
+        for case in table.cases:
+            rate = table.per_case.get((ckpt.name, case))
+            if rate is not None:
+                rows.append({"checkpoint": ckpt.name, "epoch": ckpt.epoch, "case": case, **rate.as_dict()})
+        rows.append({"checkpoint": ckpt.name, "epoch": ckpt.epoch, "case": "all",
+                     **table.per_checkpoint[ckpt.name].as_dict()})
+    return rows
+
+
+def markdown_table(table: VPRTable, checkpoints: Sequence[CheckpointInfo]) -> str:
+    """Checkpoint rows x case columns, each cell 'k/n = vpr [lo, hi]', plus the checkpoint's overall."""
+    cases = table.cases
+    head = "| checkpoint | epoch | " + " | ".join(f"case {c}" for c in cases) + " | all cases |"
+    lines = [head, "|" + "---|" * (len(cases) + 3)]
+    for ckpt in checkpoints:
+        if ckpt.name not in table.per_checkpoint:
+            continue
+        cells = [_fmt(table.per_case.get((ckpt.name, c))) for c in cases]
+        epoch = "-" if ckpt.epoch is None else str(ckpt.epoch)
+        lines.append(f"| {ckpt.name} | {epoch} | " + " | ".join(cells) + f" | **{_fmt(table.per_checkpoint[ckpt.name])}** |")
+    return "\n".join(lines)
+
+
+def plot_vpr(path: str, table: VPRTable, checkpoints: Sequence[CheckpointInfo], best: str | None,
+             title: str) -> None:
+    """VPR per checkpoint against epoch with Wilson 95% bars; the best one highlighted."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
+
+    scored = [c for c in checkpoints if c.name in table.per_checkpoint]
+    use_epochs = all(c.epoch is not None for c in scored)
+    xs = [c.epoch if use_epochs else i for i, c in enumerate(scored)]
+    rates = [table.per_checkpoint[c.name] for c in scored]
+    ys = [r.value for r in rates]
+    err = [[max(0.0, r.value - r.interval[0]) for r in rates], [max(0.0, r.interval[1] - r.value) for r in rates]]
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    ax.errorbar(xs, ys, yerr=err, fmt="o-", capsize=4, label="VPR (Wilson 95%)")
+    for x, c in zip(xs, scored):
+        if c.name == best:
+            ax.plot([x], [table.per_checkpoint[c.name].value], "r*", markersize=16, label=f"best: {c.name}")
+    ax.set_xlabel("epoch" if use_epochs else "checkpoint")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    if not use_epochs:
+        ax.set_xticks(xs, [c.name for c in scored], rotation=30, ha="right")
+    ax.set_ylabel("Voting Positive Rate")
+    ax.set_ylim(-0.05, 1.05)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_report(eval_dir: str, table: VPRTable, checkpoints: Sequence[CheckpointInfo],
+                 info: Mapping[str, Any]) -> dict[str, Any]:
+    """Write the eval dir's report files; returns the JSON summary (also saved)."""
+    os.makedirs(eval_dir, exist_ok=True)
+    best = choose_best(table, checkpoints)
+    title = f"{info.get('task', '?')} {info.get('architecture', '')}: VPR per checkpoint".strip()
+    write_csv(os.path.join(eval_dir, "vpr.csv"), _csv_rows(table, checkpoints))
+    plot_vpr(os.path.join(eval_dir, "vpr_vs_epoch.png"), table, checkpoints,
+             best["checkpoint"] if best else None, title)
+    if best is not None:
+        best["link"] = link_best(best["path"], eval_dir)
+    evaluators = list(info.get("evaluators", []))
+    lines = [f"# Evaluation: {title}", "",
+             f"- run: `{info.get('run_dir', '?')}`",
+             f"- evaluators ({len(evaluators)}): {', '.join(evaluators)}; ballot: {info.get('ballot', '?')}",
+             "- rule: a trial is positive only if every evaluator votes positive; VPR = positive trials / trials",
+             f"- trials per case: {info.get('n_trials', '?')}; policy: {info.get('policy', '?')}",
+             f"- {small_sample_note(info.get('n_trials'))}", "", markdown_table(table, checkpoints), ""]
+    if table.overall is not None:
+        lines.append(f"All checkpoints together: {_fmt(table.overall)}")
+    if best is not None:
+        lines += ["", f"**Best checkpoint: {best['checkpoint']}** "
+                      f"(VPR {best['vpr']:.2f} [{best['ci_low']:.2f}, {best['ci_high']:.2f}], n={best['n']}); "
+                      f"{best['note']}. Linked as `best.ckpt`."]
+    lines += ["", "![VPR against epoch](vpr_vs_epoch.png)", ""]
+    with open(os.path.join(eval_dir, "report.md"), "w") as f:
+        f.write("\n".join(lines))
+    summary = {"kind": SUMMARY_KIND, **dict(info), "best": best,
+               "overall": table.overall.as_dict() if table.overall else None,
+               "checkpoints": [{"checkpoint": c.name, "epoch": c.epoch, "path": c.path,
+                                **table.per_checkpoint[c.name].as_dict()}
+                               for c in checkpoints if c.name in table.per_checkpoint]}
+    tmp = os.path.join(eval_dir, "summary.json.tmp")
+    with open(tmp, "w") as f:
+        json.dump(summary, f, indent=2, default=str)
+    os.replace(tmp, os.path.join(eval_dir, "summary.json"))
+    return summary
+
+
+# ---- many runs: the paper's Table I --------------------------------------------------------------
+def gather_summaries(root: str) -> list[dict[str, Any]]:
+    """Every evaluation summary below ``root`` (files named summary.json of our kind)."""
+    found = []
+    for path in sorted(glob.glob(os.path.join(root, "**", "summary.json"), recursive=True)):
+        try:
+            with open(path) as f:
+                summary = json.load(f)
+        except (OSError, json.JSONDecodeError) as err:
+            raise ValueError(f"{path}: not a readable JSON evaluation summary ({err})") from err
+        if isinstance(summary, dict) and summary.get("kind") == SUMMARY_KIND and summary.get("best"):
+            found.append({**summary, "summary_path": path})
+    return found
+
+
+def table1(summaries: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """One entry per (task, demo count, architecture): the best-checkpoint VPR of its best run.
+
+    Several evaluations of the same cell (reruns, or evaluations of several runs): the one
+    with the highest best-checkpoint VPR is shown, and ``n_evaluations`` says how many it was
+    chosen from.
+    """
+    cells: dict[tuple, list] = {}
+    for s in summaries:
+        cells.setdefault((str(s.get("task")), s.get("n_demos"), str(s.get("architecture"))), []).append(s)
+    entries = []
+    for (task, demos, arch), runs in cells.items():
+        top = max(runs, key=lambda s: (s["best"]["vpr"], s["best"]["n"]))
+        b = top["best"]
+        entries.append({"task": task, "demo_num": demos, "architecture": arch, "vpr": b["vpr"],
+                        "ci_low": b["ci_low"], "ci_high": b["ci_high"], "n": b["n"], "n_evaluations": len(runs),
+                        "checkpoint": b["checkpoint"], "run_dir": top.get("run_dir")})
+    return sorted(entries, key=lambda e: (e["task"], e["demo_num"] or 0, _arch_rank(e["architecture"])))
+
+
+def _arch_rank(arch: str) -> tuple:
+    return (PAPER_ARCHITECTURES.index(arch), "") if arch in PAPER_ARCHITECTURES else (len(PAPER_ARCHITECTURES), arch)
+
+
+def table1_markdown(entries: Sequence[Mapping[str, Any]]) -> str:
+    """Task (and demo count) rows x architecture columns, as in the paper's Table I."""
+    archs = sorted({e["architecture"] for e in entries}, key=_arch_rank)
+    rows: dict[tuple, dict[str, str]] = {}
+    for e in entries:
+        runs = f", best of {e['n_evaluations']} evaluations" if e["n_evaluations"] > 1 else ""
+        rows.setdefault((e["task"], e["demo_num"]), {})[e["architecture"]] = (
+            f"{e['vpr']:.2f} [{e['ci_low']:.2f}, {e['ci_high']:.2f}] (n={e['n']}{runs})")
+    lines = ["| task | demo num | " + " | ".join(archs) + " |", "|" + "---|" * (len(archs) + 2)]
+    for (task, demos), by_arch in rows.items():
+        demo = "-" if demos is None else str(demos)
+        lines.append(f"| {task} | {demo} | " + " | ".join(by_arch.get(a, "-") for a in archs) + " |")
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m diffusion_framework.eval.report",
+                                     description="Gather evaluation summaries into the paper's Table I layout.")
+    parser.add_argument("root", help="folder searched recursively for eval summary.json files (e.g. outputs/)")
+    parser.add_argument("--out", default=None, help="where table1.md/table1.csv go (default: root)")
+    args = parser.parse_args(argv)
+    if not os.path.isdir(args.root):
+        parser.error(f"{args.root} is not a folder")
+    summaries = gather_summaries(args.root)
+    if not summaries:
+        parser.error(f"no evaluation summary.json found below {args.root}; run eval_real.py first")
+    entries = table1(summaries)
+    out = args.out or args.root
+    os.makedirs(out, exist_ok=True)
+    text = (f"# Table I: best-checkpoint VPR per task and architecture ({len(summaries)} evaluations)\n\n"
+            + table1_markdown(entries) + f"\n\n{small_sample_note(None)} n = trials of the best checkpoint.\n")
+    with open(os.path.join(out, "table1.md"), "w") as f:
+        f.write(text)
+    write_csv(os.path.join(out, "table1.csv"), entries)
+    sys.stdout.write(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,137 @@
+"""Checkpoint sweep: every checkpoint x every case x N trials, voted on and resumable.
+
+The sweep owns the order of trials, their seeds, the vote store and the ballot; running a
+trial is injected (``TrialRunner``), so the protocol is the same for the sim, the robot
+and tests. Each trial's seed depends only on (seed, checkpoint, case, trial), so a resumed
+sweep runs exactly the trials an uninterrupted one would.
+"""
+from __future__ import annotations
+
+import glob
+import os
+import re
+from dataclasses import dataclass, field
+from typing import Any, Iterable, Protocol, Sequence
+
+from tqdm.auto import tqdm
+
+from diffusion_framework.eval.ballot import Ballot, TrialForVote, stable_int
+from diffusion_framework.eval.report import CheckpointInfo
+from diffusion_framework.eval.votes import TrialKey, VoteStore
+from diffusion_framework.eval.vpr import VPRTable, vpr_table
+
+_EPOCH = re.compile(r"epoch[=_-]?(\d+)", re.IGNORECASE)
+NOT_SWEPT = {"best.ckpt", "latest.ckpt", "last.ckpt"}
+
+
+def checkpoint_epoch(path: str) -> int | None:
+    """The epoch in a checkpoint's file name ('epoch=0050.ckpt', 'epoch_50.ckpt'), else None."""
+    match = _EPOCH.search(os.path.basename(path))
+    return int(match.group(1)) if match else None
+
+
+def find_checkpoints(run_dir: str | None, checkpoints: str | Sequence[str] | None = None) -> list[CheckpointInfo]:
+    """The checkpoints to sweep, ordered by epoch.
+
+    Default: every ``*.ckpt`` below ``run_dir`` except aliases of others (latest/last/best
+    and links) and anything inside an eval dir. ``checkpoints``: a glob or a list of
+    paths/globs, relative to ``run_dir`` when they are not found as given.
+    """
+    if checkpoints is None:
+        if not run_dir or not os.path.isdir(run_dir):
+            raise FileNotFoundError(f"run_dir {run_dir!r} is not a folder; pass run_dir=outputs/<run>")
+        candidates = sorted(glob.glob(os.path.join(run_dir, "**", "*.ckpt"), recursive=True))
+        candidates = [p for p in candidates if os.path.basename(p) not in NOT_SWEPT and not os.path.islink(p)
+                      and "eval" not in os.path.relpath(p, run_dir).split(os.sep)[:-1]]
+    else:
+        patterns = [checkpoints] if isinstance(checkpoints, str) else list(checkpoints)
+        candidates = []
+        for pattern in patterns:
+            hits = sorted(glob.glob(pattern)) or (sorted(glob.glob(os.path.join(run_dir, pattern))) if run_dir else [])
+            if not hits:
+                raise FileNotFoundError(f"checkpoints={pattern!r} matches no file (also tried below run_dir={run_dir!r})")
+            candidates += hits
+    unique: dict[str, str] = {}
+    for path in candidates:
+        unique.setdefault(os.path.realpath(path), path)
+    if not unique:
+        raise FileNotFoundError(f"no checkpoint (*.ckpt) found below {run_dir!r}")
+    found = [CheckpointInfo(name=os.path.splitext(os.path.basename(p))[0], path=p, epoch=checkpoint_epoch(p))
+             for p in unique.values()]
+    names = [c.name for c in found]
+    clashes = sorted({n for n in names if names.count(n) > 1})
+    if clashes:
+        raise ValueError(f"checkpoints with the same file name {clashes} would share one row of results; "
+                         "evaluate them in separate eval dirs")
+    return sorted(found, key=lambda c: (c.epoch if c.epoch is not None else -1, c.name))
+
+
+def trial_seed(seed: int, checkpoint: str, case: int, trial: int) -> int:
+    """A seed for (checkpoint, case, trial) that fits torch and numpy (31 bits)."""
+    return stable_int("trial", seed, checkpoint, case, trial) % (2**31 - 1)
+
+
+@dataclass(frozen=True)
+class TrialSpec:
+    """Everything a trial runner needs to run one attempt of one trial."""
+
+    key: TrialKey
+    checkpoint: CheckpointInfo
+    seed: int
+    attempt: int
+    record_dir: str
+
+
+@dataclass
+class RolloutResult:
+    """What happened in a trial: the success predicate (None on hardware) and a JSON summary."""
+
+    success: bool | None
+    summary: dict[str, Any] = field(default_factory=dict)
+
+
+class TrialRunner(Protocol):
+    def __call__(self, spec: TrialSpec) -> RolloutResult: ...
+
+
+def trial_dir(eval_dir: str, key: TrialKey, attempt: int) -> str:
+    return os.path.join(eval_dir, "trials", key.checkpoint, f"case_{key.case:02d}",
+                        f"trial_{key.trial:02d}", f"attempt_{attempt}")
+
+
+def plan(checkpoints: Sequence[CheckpointInfo], cases: Iterable[int], n_trials: int) -> list[TrialKey]:
+    """All trials in the order they run: checkpoint-major, then trial round, then case."""
+    if n_trials < 1:
+        raise ValueError(f"n_trials must be at least 1, got {n_trials}")
+    cases = list(cases)
+    if not cases:
+        raise ValueError("cases is empty: nothing to evaluate")
+    return [TrialKey(c.name, case, t) for c in checkpoints for t in range(n_trials) for case in cases]
+
+
+def run_sweep(checkpoints: Sequence[CheckpointInfo], cases: Iterable[int], n_trials: int, *,
+              store: VoteStore, ballot: Ballot, run_trial: TrialRunner, eval_dir: str, seed: int = 0,
+              progress: bool = True) -> VPRTable:
+    """Run every trial that is not complete yet; each vote is committed as it is cast."""
+    keys = plan(checkpoints, cases, n_trials)
+    by_name = {c.name: c for c in checkpoints}
+    done = store.complete_keys()
+    pending = [k for k in keys if k not in done]
+    bar = tqdm(total=len(keys), initial=len(keys) - len(pending), desc="eval trials", unit="trial",
+               disable=not progress, dynamic_ncols=True)
+    try:
+        for key in pending:
+            bar.set_postfix_str(str(key))
+            s = trial_seed(seed, key.checkpoint, key.case, key.trial)
+            attempt = store.begin_trial(key, s)
+            spec = TrialSpec(key, by_name[key.checkpoint], s, attempt, trial_dir(eval_dir, key, attempt))
+            result = run_trial(spec)
+            store.record_rollout(key, attempt, result.success, result.summary)
+            for_vote = TrialForVote(key, result.success, spec.record_dir)
+            for evaluator in store.evaluators:
+                store.cast_vote(key, attempt, evaluator, ballot.vote(evaluator, for_vote))
+            bar.update(1)
+    finally:
+        bar.close()
+    wanted = set(keys)
+    return vpr_table(o for o in store.outcomes() if TrialKey(o.checkpoint, o.case, o.trial) in wanted)

@@ -1,0 +1,235 @@
+"""SQLite store of an evaluation: trials, their rollouts and every vote, committed as cast.
+
+Layout (one file, ``votes.sqlite`` in the eval dir):
+- ``meta``: the evaluation protocol (evaluators, seed, ballot, ...) fixed at creation; a
+  resume with a different protocol is refused instead of silently mixing results.
+- ``trials``: one row per (checkpoint, case, trial) with its seed and current ``attempt``.
+- ``rollouts``: one row per (trial, attempt) once the robot finished that attempt.
+- ``votes``: one row per (trial, attempt, evaluator).
+
+A trial is complete when every evaluator voted on its current attempt. A trial that was
+started but not completed (the process died during the rollout or between two votes) is
+re-run as a new attempt: its earlier partial votes stay in the file for the record but no
+longer count, so a vote is never counted twice. UNIQUE constraints make duplicates
+impossible even through a bug.
+"""
+from __future__ import annotations
+
+import json
+import os
+import sqlite3
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Any, Iterator, Mapping, Sequence
+
+from diffusion_framework.eval.vpr import TrialOutcome
+
+FILENAME = "votes.sqlite"
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta (
+    key   TEXT PRIMARY KEY,
+    value TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS trials (
+    id         INTEGER PRIMARY KEY,
+    checkpoint TEXT    NOT NULL,
+    case_idx   INTEGER NOT NULL,
+    trial_idx  INTEGER NOT NULL,
+    seed       INTEGER NOT NULL,
+    attempt    INTEGER NOT NULL CHECK (attempt >= 1),
+    started_at REAL    NOT NULL,
+    UNIQUE (checkpoint, case_idx, trial_idx)
+);
+CREATE TABLE IF NOT EXISTS rollouts (
+    trial_id    INTEGER NOT NULL REFERENCES trials(id),
+    attempt     INTEGER NOT NULL,
+    success     INTEGER CHECK (success IN (0, 1)),
+    summary     TEXT    NOT NULL,
+    finished_at REAL    NOT NULL,
+    UNIQUE (trial_id, attempt)
+);
+CREATE TABLE IF NOT EXISTS votes (
+    id        INTEGER PRIMARY KEY,
+    trial_id  INTEGER NOT NULL REFERENCES trials(id),
+    attempt   INTEGER NOT NULL,
+    evaluator TEXT    NOT NULL,
+    vote      INTEGER NOT NULL CHECK (vote IN (0, 1)),
+    cast_at   REAL    NOT NULL,
+    UNIQUE (trial_id, attempt, evaluator)
+);
+"""
+
+
+class VoteStoreError(ValueError):
+    """An operation that would make the stored evaluation inconsistent."""
+
+
+@dataclass(frozen=True, order=True)
+class TrialKey:
+    """Where a trial runs: checkpoint name, case index, trial index within the case."""
+
+    checkpoint: str
+    case: int
+    trial: int
+
+    def __str__(self) -> str:
+        return f"{self.checkpoint} case {self.case} trial {self.trial}"
+
+
+class VoteStore:
+    """Durable record of one evaluation; safe to kill at any moment and reopen."""
+
+    def __init__(self, path: str | os.PathLike, evaluators: Sequence[str],
+                 protocol: Mapping[str, Any] | None = None) -> None:
+        if not evaluators:
+            raise ValueError(f"VoteStore({path}): evaluators must name at least one evaluator")
+        if len(set(evaluators)) != len(evaluators):
+            raise ValueError(f"VoteStore({path}): evaluators must be distinct, got {list(evaluators)}")
+        self.path = os.fspath(path)
+        self.evaluators = tuple(str(e) for e in evaluators)
+        os.makedirs(os.path.dirname(os.path.abspath(self.path)), exist_ok=True)
+        self._db = sqlite3.connect(self.path, isolation_level=None)  # explicit transactions
+        self._db.execute("PRAGMA journal_mode=WAL")
+        self._db.execute("PRAGMA synchronous=FULL")
+        self._db.execute("PRAGMA foreign_keys=ON")
+        with self._transaction() as db:
+            for statement in filter(str.strip, _SCHEMA.split(";")):
+                db.execute(statement)
+        self._check_protocol({"evaluators": list(self.evaluators), **dict(protocol or {})})
+
+    # -- housekeeping -------------------------------------------------------------------
+    @contextmanager
+    def _transaction(self) -> Iterator[sqlite3.Connection]:
+        self._db.execute("BEGIN IMMEDIATE")
+        try:
+            yield self._db
+        except BaseException:
+            self._db.execute("ROLLBACK")
+            raise
+        self._db.execute("COMMIT")
+
+    def _check_protocol(self, protocol: Mapping[str, Any]) -> None:
+        wanted = {k: json.dumps(v, sort_keys=True) for k, v in protocol.items()}
+        with self._transaction() as db:
+            stored = dict(db.execute("SELECT key, value FROM meta").fetchall())
+            if not stored:
+                db.executemany("INSERT INTO meta (key, value) VALUES (?, ?)", wanted.items())
+                return
+        differing = {k: (stored.get(k), v) for k, v in wanted.items() if stored.get(k) != v}
+        differing.update({k: (v, None) for k, v in stored.items() if k not in wanted})
+        if differing:
+            lines = ", ".join(f"{k}: stored {old} vs now {new}" for k, (old, new) in sorted(differing.items()))
+            raise VoteStoreError(
+                f"{self.path} holds an evaluation with a different protocol ({lines}); "
+                "resume with the same settings or use another eval dir")
+
+    def close(self) -> None:
+        self._db.close()
+
+    def __enter__(self) -> "VoteStore":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- trials ---------------------------------------------------------------------------
+    def _trial_row(self, key: TrialKey) -> tuple[int, int, int] | None:
+        return self._db.execute(
+            "SELECT id, seed, attempt FROM trials WHERE checkpoint=? AND case_idx=? AND trial_idx=?",
+            (key.checkpoint, key.case, key.trial)).fetchone()
+
+    def _n_votes(self, trial_id: int, attempt: int) -> int:
+        return self._db.execute("SELECT COUNT(*) FROM votes WHERE trial_id=? AND attempt=?",
+                                (trial_id, attempt)).fetchone()[0]
+
+    def is_complete(self, key: TrialKey) -> bool:
+        row = self._trial_row(key)
+        return row is not None and self._n_votes(row[0], row[2]) == len(self.evaluators)
+
+    def begin_trial(self, key: TrialKey, seed: int) -> int:
+        """Start (or restart) a trial; returns the attempt number the rollout and votes belong to."""
+        with self._transaction() as db:
+            row = self._trial_row(key)
+            if row is None:
+                db.execute("INSERT INTO trials (checkpoint, case_idx, trial_idx, seed, attempt, started_at)"
+                           " VALUES (?, ?, ?, ?, 1, ?)", (key.checkpoint, key.case, key.trial, seed, time.time()))
+                return 1
+            trial_id, stored_seed, attempt = row
+            if stored_seed != seed:
+                raise VoteStoreError(f"{self.path}: {key} was started with seed {stored_seed}, now {seed}")
+            if self._n_votes(trial_id, attempt) == len(self.evaluators):
+                raise VoteStoreError(f"{self.path}: {key} is already complete; it must not run again")
+            db.execute("UPDATE trials SET attempt=?, started_at=? WHERE id=?", (attempt + 1, time.time(), trial_id))
+            return attempt + 1
+
+    def _current(self, key: TrialKey, attempt: int) -> int:
+        row = self._trial_row(key)
+        if row is None:
+            raise VoteStoreError(f"{self.path}: {key} was never started (call begin_trial first)")
+        if row[2] != attempt:
+            raise VoteStoreError(f"{self.path}: {key} attempt {attempt} is superseded by attempt {row[2]}")
+        return row[0]
+
+    def record_rollout(self, key: TrialKey, attempt: int, success: bool | None, summary: Mapping[str, Any]) -> None:
+        """Store what the robot did in this attempt; votes may only follow a recorded rollout."""
+        with self._transaction() as db:
+            trial_id = self._current(key, attempt)
+            try:
+                db.execute("INSERT INTO rollouts (trial_id, attempt, success, summary, finished_at)"
+                           " VALUES (?, ?, ?, ?, ?)",
+                           (trial_id, attempt, None if success is None else int(bool(success)),
+                            json.dumps(dict(summary), sort_keys=True), time.time()))
+            except sqlite3.IntegrityError as err:
+                raise VoteStoreError(f"{self.path}: rollout of {key} attempt {attempt} already recorded") from err
+
+    def cast_vote(self, key: TrialKey, attempt: int, evaluator: str, vote: bool) -> None:
+        """Commit one evaluator's vote on one attempt, immediately and exactly once."""
+        if evaluator not in self.evaluators:
+            raise VoteStoreError(f"{self.path}: unknown evaluator {evaluator!r}; expected one of {self.evaluators}")
+        with self._transaction() as db:
+            trial_id = self._current(key, attempt)
+            if db.execute("SELECT 1 FROM rollouts WHERE trial_id=? AND attempt=?", (trial_id, attempt)).fetchone() is None:
+                raise VoteStoreError(f"{self.path}: vote on {key} attempt {attempt} before its rollout was recorded")
+            try:
+                db.execute("INSERT INTO votes (trial_id, attempt, evaluator, vote, cast_at) VALUES (?, ?, ?, ?, ?)",
+                           (trial_id, attempt, evaluator, int(bool(vote)), time.time()))
+            except sqlite3.IntegrityError as err:
+                raise VoteStoreError(f"{self.path}: {evaluator} already voted on {key} attempt {attempt}") from err
+
+    # -- reading results ----------------------------------------------------------------
+    def _complete_rows(self) -> list[tuple]:
+        return self._db.execute(
+            """SELECT t.id, t.checkpoint, t.case_idx, t.trial_idx, t.attempt, t.seed
+               FROM trials t
+               WHERE (SELECT COUNT(*) FROM votes v WHERE v.trial_id=t.id AND v.attempt=t.attempt) = ?
+               ORDER BY t.id""", (len(self.evaluators),)).fetchall()
+
+    def complete_keys(self) -> set[TrialKey]:
+        return {TrialKey(c, k, t) for _, c, k, t, _, _ in self._complete_rows()}
+
+    def outcomes(self) -> list[TrialOutcome]:
+        """Every complete trial with the votes of its counted attempt, in the order they ran."""
+        result = []
+        for trial_id, ckpt, case, trial, attempt, _ in self._complete_rows():
+            votes = dict(self._db.execute(
+                "SELECT evaluator, vote FROM votes WHERE trial_id=? AND attempt=? ORDER BY evaluator",
+                (trial_id, attempt)).fetchall())
+            result.append(TrialOutcome(ckpt, case, trial, {e: bool(v) for e, v in votes.items()}))
+        return result
+
+    def rollout(self, key: TrialKey) -> dict[str, Any] | None:
+        """The recorded rollout of the trial's current attempt, with its success flag."""
+        row = self._trial_row(key)
+        if row is None:
+            return None
+        found = self._db.execute("SELECT success, summary FROM rollouts WHERE trial_id=? AND attempt=?",
+                                 (row[0], row[2])).fetchone()
+        if found is None:
+            return None
+        return {"success": None if found[0] is None else bool(found[0]), **json.loads(found[1])}
+
+    def counted_votes(self) -> list[tuple[str, int, int, str, bool]]:
+        """(checkpoint, case, trial, evaluator, vote) of every counted vote, sorted."""
+        return sorted((o.checkpoint, o.case, o.trial, e, v) for o in self.outcomes() for e, v in o.votes.items())

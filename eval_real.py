@@ -1,0 +1,14 @@
+"""Sweep a run's checkpoints and score them by VPR: `python eval_real.py env=sim run_dir=outputs/<run>`."""
+import hydra
+from omegaconf import DictConfig
+
+from diffusion_framework.eval.evaluate import evaluate
+
+
+@hydra.main(version_base="1.3", config_path="conf", config_name="eval_real")
+def main(cfg: DictConfig) -> None:
+    evaluate(cfg)
+
+
+if __name__ == "__main__":
+    main()

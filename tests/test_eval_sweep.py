@@ -1,0 +1,240 @@
+"""Checkpoint sweeps: discovery, seeding, the report files, best.ckpt, Table I, and a tiny sim sweep."""
+import csv
+import json
+import os
+
+import av
+import numpy as np
+import pytest
+from helpers_eval import eval_overrides, shared_tiny_run
+from helpers_train import IMAGE_SIZE
+from hydra import compose, initialize_config_dir
+
+from diffusion_framework.eval import report
+from diffusion_framework.eval.ballot import SimBallot, TrialForVote
+from diffusion_framework.eval.report import CheckpointInfo, choose_best, write_report
+from diffusion_framework.eval.sweep import RolloutResult, find_checkpoints, plan, run_sweep, trial_seed
+from diffusion_framework.eval.votes import VoteStore
+from diffusion_framework.eval.vpr import Rate, TrialOutcome, vpr_table
+
+PANEL = ["ann", "bob", "cy", "dee"]
+REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _touch(path, text="weights"):
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    with open(path, "w") as f:
+        f.write(text)
+    return str(path)
+
+
+def _ckpts(tmp_path, epochs):
+    return [CheckpointInfo(f"epoch={e:04d}", _touch(tmp_path / "run" / "checkpoints" / f"epoch={e:04d}.ckpt", str(e)), e)
+            for e in epochs]
+
+
+def test_find_checkpoints_orders_by_epoch_and_skips_aliases(tmp_path):
+    run = tmp_path / "run"
+    for name in ["epoch=0100.ckpt", "epoch=0050.ckpt", "latest.ckpt", "epoch=0150.ckpt"]:
+        _touch(run / "checkpoints" / name)
+    _touch(run / "eval" / "best.ckpt")
+    os.symlink("epoch=0050.ckpt", run / "checkpoints" / "alias.ckpt")
+    found = find_checkpoints(str(run))
+    assert [(c.name, c.epoch) for c in found] == [("epoch=0050", 50), ("epoch=0100", 100), ("epoch=0150", 150)]
+    picked = find_checkpoints(str(run), "checkpoints/epoch=01*.ckpt")
+    assert [c.epoch for c in picked] == [100, 150]
+    listed = find_checkpoints(str(run), [str(run / "checkpoints" / "latest.ckpt")])
+    assert [c.name for c in listed] == ["latest"] and listed[0].epoch is None
+    with pytest.raises(FileNotFoundError, match="matches no file"):
+        find_checkpoints(str(run), "nope*.ckpt")
+    with pytest.raises(FileNotFoundError, match="is not a folder"):
+        find_checkpoints(str(tmp_path / "missing"))
+
+
+def test_trial_seeds_are_stable_and_distinct():
+    seeds = {trial_seed(0, f"epoch={e}", c, t) for e in (50, 100) for c in range(10) for t in range(5)}
+    assert len(seeds) == 100 and all(0 <= s < 2**31 for s in seeds)
+    assert trial_seed(0, "epoch=50", 3, 1) == trial_seed(0, "epoch=50", 3, 1) != trial_seed(1, "epoch=50", 3, 1)
+    keys = plan([CheckpointInfo("a", "a", 1)], [0, 1], 2)
+    assert [(k.case, k.trial) for k in keys] == [(0, 0), (1, 0), (0, 1), (1, 1)]
+
+
+def _outcomes(spec):
+    """{ckpt: [(case, positives, n)]} -> complete trials with four votes each."""
+    out = []
+    for ckpt, cases in spec.items():
+        for case, k, n in cases:
+            for t in range(n):
+                votes = {e: t < k or e != "dee" for e in PANEL}
+                out.append(TrialOutcome(ckpt, case, t, votes))
+    return out
+
+
+def test_best_checkpoint_tie_goes_to_the_later_epoch(tmp_path):
+    ckpts = _ckpts(tmp_path, [50, 100, 150])
+    table = vpr_table(_outcomes({"epoch=0050": [(0, 4, 5)], "epoch=0100": [(0, 2, 5)], "epoch=0150": [(0, 4, 5)]}))
+    best = choose_best(table, ckpts)
+    assert best["checkpoint"] == "epoch=0150" and best["tie_broken_by_later_epoch"]
+    assert best["tied_with"] == ["epoch=0050"] and "later epoch" in best["note"]
+    clear = choose_best(vpr_table(_outcomes({"epoch=0050": [(0, 5, 5)], "epoch=0150": [(0, 4, 5)]})), ckpts)
+    assert clear["checkpoint"] == "epoch=0050" and not clear["tie_broken_by_later_epoch"]
+
+
+def test_report_files(tmp_path):
+    ckpts = _ckpts(tmp_path, [50, 100])
+    table = vpr_table(_outcomes({"epoch=0050": [(0, 4, 5), (1, 0, 5)], "epoch=0100": [(0, 5, 5), (1, 3, 5)]}))
+    eval_dir = str(tmp_path / "run" / "eval")
+    info = {"run_dir": "run", "task": "pick_place", "architecture": "Res18/TF", "n_demos": 40,
+            "evaluators": PANEL, "ballot": "sim", "n_trials": 5, "policy": "EMA, ddim 10"}
+    summary = write_report(eval_dir, table, ckpts, info)
+    md = open(os.path.join(eval_dir, "report.md")).read()
+    assert "| epoch=0050 | 50 | 4/5 = 0.80 [0.38, 0.96] | 0/5 = 0.00 [0.00, 0.43] | **4/10 = 0.40" in md
+    assert "**Best checkpoint: epoch=0100**" in md and "With 5 trials per case a single case's interval is up to 0.6" in md
+    rows = list(csv.DictReader(open(os.path.join(eval_dir, "vpr.csv"))))
+    assert [(r["checkpoint"], r["case"], r["positives"], r["n"]) for r in rows] == [
+        ("epoch=0050", "0", "4", "5"), ("epoch=0050", "1", "0", "5"), ("epoch=0050", "all", "4", "10"),
+        ("epoch=0100", "0", "5", "5"), ("epoch=0100", "1", "3", "5"), ("epoch=0100", "all", "8", "10")]
+    assert float(rows[0]["ci_low"]) == pytest.approx(0.3755, abs=5e-4)
+    png = open(os.path.join(eval_dir, "vpr_vs_epoch.png"), "rb").read()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000
+    best = os.path.join(eval_dir, "best.ckpt")
+    assert os.path.realpath(best) == os.path.realpath(ckpts[1].path) and open(best).read() == "100"
+    saved = json.load(open(os.path.join(eval_dir, "summary.json")))
+    assert saved == json.loads(json.dumps(summary, default=str))
+    assert saved["best"]["checkpoint"] == "epoch=0100" and saved["best"]["positives"] == 8
+    assert saved["overall"]["n"] == 20 and saved["task"] == "pick_place"
+    # A later report (more checkpoints evaluated) moves best.ckpt atomically.
+    table2 = vpr_table(_outcomes({"epoch=0050": [(0, 5, 5), (1, 5, 5)], "epoch=0100": [(0, 5, 5), (1, 3, 5)]}))
+    write_report(eval_dir, table2, ckpts, info)
+    assert open(best).read() == "50"
+
+
+def test_table1_gathers_runs(tmp_path, capsys):
+    root = tmp_path / "outputs"
+    runs = [("pick_place", "Res18/UNet", 40, {"e": [(0, 4, 5), (1, 5, 5)]}),
+            ("pick_place", "FPN/TF", 40, {"e": [(0, 5, 5), (1, 5, 5)]}),
+            ("pick_place", "FPN/TF", 40, {"e": [(0, 1, 5), (1, 2, 5)]}),     # a weaker rerun
+            ("block_pick", "Res18/TF", 30, {"e": [(0, 2, 5), (1, 3, 5)]})]
+    for i, (task, arch, demos, spec) in enumerate(runs):
+        ckpt = [CheckpointInfo("e", _touch(root / f"r{i}" / "e.ckpt"), 1)]
+        write_report(str(root / f"r{i}" / "eval"), vpr_table(_outcomes(spec)), ckpt,
+                     {"run_dir": f"r{i}", "task": task, "architecture": arch, "n_demos": demos})
+    _touch(root / "other" / "summary.json", json.dumps({"something": "else"}))   # not ours: ignored
+    assert report.main([str(root)]) == 0
+    md = open(root / "table1.md").read()
+    assert capsys.readouterr().out == md
+    assert "| task | demo num | Res18/UNet | Res18/TF | FPN/TF |" in md
+    assert "| pick_place | 40 | 0.90 [0.60, 0.98] (n=10) | - | 1.00 [0.72, 1.00] (n=10, best of 2 evaluations) |" in md
+    assert "| block_pick | 30 | - | 0.50 [0.24, 0.76] (n=10) | - |" in md
+    rows = list(csv.DictReader(open(root / "table1.csv")))
+    assert {(r["task"], r["architecture"], r["vpr"], r["n_evaluations"]) for r in rows} == {
+        ("block_pick", "Res18/TF", "0.5", "1"), ("pick_place", "Res18/UNet", "0.9", "1"),
+        ("pick_place", "FPN/TF", "1.0", "2")}
+    with pytest.raises(SystemExit):
+        report.main([str(tmp_path / "empty_dir_that_is_missing")])
+
+
+def test_sweep_protocol_with_an_injected_runner(tmp_path):
+    """Sweep order, seeds, resume and votes with a trial runner that records what it was asked."""
+    ckpts = _ckpts(tmp_path, [1, 2])
+    calls = []
+
+    def runner(spec):
+        calls.append(spec)
+        return RolloutResult(success=(spec.seed % 3 != 0), summary={"seed": spec.seed})
+
+    eval_dir = str(tmp_path / "eval")
+    ballot = SimBallot(PANEL, error_rate=0.2, seed=3)
+    with VoteStore(os.path.join(eval_dir, "votes.sqlite"), PANEL, {"seed": 5}) as store:
+        table = run_sweep(ckpts[:1], [0, 1, 2], 2, store=store, ballot=ballot, run_trial=runner,
+                          eval_dir=eval_dir, seed=5, progress=False)
+        assert len(calls) == 6 and table.per_checkpoint["epoch=0001"].n == 6
+        assert calls[0].record_dir.endswith(os.path.join("epoch=0001", "case_00", "trial_00", "attempt_1"))
+        assert all(c.seed == trial_seed(5, c.key.checkpoint, c.key.case, c.key.trial) for c in calls)
+        # Adding a checkpoint later runs only its trials.
+        table = run_sweep(ckpts, [0, 1, 2], 2, store=store, ballot=ballot, run_trial=runner,
+                          eval_dir=eval_dir, seed=5, progress=False)
+        assert len(calls) == 12 and {c.key.checkpoint for c in calls[6:]} == {"epoch=0002"}
+        expected = sorted((c.key.checkpoint, c.key.case, c.key.trial, e,
+                           ballot.vote(e, TrialForVote(c.key, c.seed % 3 != 0))) for c in calls for e in PANEL)
+        assert store.counted_votes() == expected
+        assert table.overall == Rate(sum(o.positive for o in store.outcomes()), 12)
+
+
+# ---- a tiny sweep over two real checkpoints on the simulation -----------------------------------
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    return shared_tiny_run(tmp_path_factory)
+
+
+def _compose_eval(overrides):
+    with initialize_config_dir(config_dir=os.path.join(REPO_ROOT, "conf"), version_base="1.3"):
+        return compose(config_name="eval_real", overrides=overrides)
+
+
+def test_tiny_sweep_on_sim_writes_report_tables_plot_and_best(tiny_run, tmp_path):
+    from diffusion_framework.data.replay_buffer import ReplayBuffer
+    from diffusion_framework.eval.evaluate import evaluate
+
+    eval_dir = str(tmp_path / "eval")
+    cfg = _compose_eval(eval_overrides(tiny_run, eval_dir, **{"rollout.latency_s": 0.05}))
+    summary = evaluate(cfg)
+    names = ["epoch=0001", "epoch=0002"]
+    assert [c["checkpoint"] for c in summary["checkpoints"]] == names
+    assert all(c["n"] == 4 for c in summary["checkpoints"]) and summary["overall"]["n"] == 8
+    assert summary["task"] == "pick_place" and summary["architecture"] == "Res18/UNet" and summary["n_demos"] == 4
+    for name in ["report.md", "vpr.csv", "vpr_vs_epoch.png", "summary.json", "votes.sqlite"]:
+        assert os.path.getsize(os.path.join(eval_dir, name)) > 0, name
+    best = summary["best"]
+    assert best["checkpoint"] in names
+    assert os.path.realpath(os.path.join(eval_dir, "best.ckpt")) == os.path.realpath(best["path"])
+    md = open(os.path.join(eval_dir, "report.md")).read()
+    assert all(f"| {n} |" in md for n in names) and f"Best checkpoint: {best['checkpoint']}" in md
+    rows = list(csv.DictReader(open(os.path.join(eval_dir, "vpr.csv"))))
+    assert [(r["checkpoint"], r["case"]) for r in rows] == [(n, c) for n in names for c in ("0", "1", "all")]
+
+    # Every trial is recorded: videos at the control rate, the chunks with their due times, the counts.
+    trial = os.path.join(eval_dir, "trials", "epoch=0001", "case_01", "trial_00", "attempt_1")
+    info = json.load(open(os.path.join(trial, "trial.json")))
+    actions = np.load(os.path.join(trial, "actions.npz"))
+    assert info["policy_steps"] == len(actions["obs_time"]) > 0
+    np.testing.assert_allclose(actions["action_time"] - actions["obs_time"][:, None],
+                               np.broadcast_to(np.arange(1, 5) * 0.1 + 0.05, actions["action_time"].shape))
+    assert actions["action"].shape == (info["policy_steps"], 4, 7) and np.isfinite(actions["action"]).all()
+    counts = dict(zip(actions["count_keys"], actions["counts"].sum(axis=0)))
+    assert counts["executed"] == info["executed"] and counts["dropped_stale"] == info["dropped_stale"]
+    with av.open(os.path.join(trial, "camera_0.mp4")) as video:
+        frames = [f.to_ndarray(format="rgb24") for f in video.decode(video=0)]
+    assert len(frames) == info["executed"] and frames[0].shape == (IMAGE_SIZE, IMAGE_SIZE, 3)
+    with ReplayBuffer.open(os.path.join(eval_dir, "rollouts.zarr")) as rb:
+        assert rb.n_episodes == 8
+        meta = rb.episode_meta(info["episode"])
+        assert (meta["case"], meta["trial"], meta["operator"]) == (1, 0, "policy:epoch=0001")
+        assert len(rb.get_episode(info["episode"], keys=["action"])["action"]) == info["executed"]
+
+    # Running the same command again resumes: nothing is re-run, the results are the same.
+    again = evaluate(cfg)
+    assert again["checkpoints"] == summary["checkpoints"]
+    with ReplayBuffer.open(os.path.join(eval_dir, "rollouts.zarr")) as rb:
+        assert rb.n_episodes == 8
+    # A different protocol in the same eval dir is refused instead of mixing results.
+    with pytest.raises(ValueError, match="different protocol"):
+        evaluate(_compose_eval(eval_overrides(tiny_run, eval_dir, **{"policy.num_inference_steps": 3})))
+
+
+def test_stop_key_reads_the_terminal_without_blocking():
+    import pty
+
+    from diffusion_framework.eval.rollout import StopKey
+
+    master, slave = pty.openpty()
+    with os.fdopen(slave, "r") as terminal, StopKey("s", stream=terminal) as stop:
+        assert stop() is False                     # nothing typed: returns at once
+        os.write(master, b"x")
+        assert stop() is False                     # another key does not stop the trial
+        os.write(master, b"S")
+        assert stop() is True
+        assert stop() is False                     # the key press is consumed
+    os.close(master)
+    with open(os.devnull) as not_a_terminal, StopKey("s", stream=not_a_terminal) as stop:
+        assert stop() is False
