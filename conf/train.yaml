@@ -9,8 +9,8 @@ defaults:
   - task: pick_place
   - encoder: resnet18
   - denoiser: transformer
-  - experiment: null
   - _self_
+  - experiment: null           # after _self_, so a preset's values win over this file's
 
 _target_: workspaces.train_diffusion_workspace.TrainDiffusionWorkspace
 
@@ -43,6 +43,7 @@ dataset:
   val_ratio: 0.05
   filters: null                  # e.g. {operator: [alice], case: [0, 1], camera_setup: [fixed]}
   in_memory: true
+  image_dtype: uint8             # images cross the DataLoader as uint8; the policy scales them to [0, 1] on its device
   normalizer_mode: limits
 
 dataloader:

@@ -61,6 +61,16 @@ def test_predict_action_returns_raw_chunks(denoiser):
     assert loss.ndim == 0 and torch.isfinite(loss)
 
 
+def test_uint8_images_are_scaled_like_float_images():
+    policy, _ = make_policy()
+    policy.eval()
+    obs = obs_batch()
+    as_uint8 = {k: (v * 255).round().to(torch.uint8) if k.startswith("camera_") else v for k, v in obs.items()}
+    as_float = {k: v.float() / 255 if k.startswith("camera_") else v for k, v in as_uint8.items()}
+    assert torch.equal(policy.encode_obs(as_uint8), policy.encode_obs(as_float))
+    assert not torch.equal(policy.encode_obs(as_uint8), policy.encode_obs({**as_uint8, "camera_0": as_uint8["camera_0"].float()}))
+
+
 @pytest.mark.parametrize("kind,steps", [("ddpm", 100), ("ddim", 16), ("ddim", 10), ("ddpm", 5)])
 def test_noise_scheduler_choice_and_single_encoder_pass(kind, steps):
     policy, _ = make_policy()

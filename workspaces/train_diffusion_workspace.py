@@ -112,6 +112,7 @@ class TrainDiffusionWorkspace(BaseWorkspace):
             val_ratio=cfg.dataset.val_ratio, seed=cfg.seed,
             filters=OmegaConf.to_container(cfg.dataset.filters) if cfg.dataset.filters else None,
             in_memory=cfg.dataset.in_memory,
+            image_dtype=cfg.dataset.image_dtype,
         )
         train_set = EpisodeDataset(paths, split="train", **common)
         self._check_images(train_set[0], paths)

@@ -15,6 +15,7 @@ from diffusers import DDIMScheduler, DDPMScheduler
 from torch import nn
 
 from diffusion_framework.data.normalizer import LinearNormalizer
+from diffusion_framework.data.obs import images_to_float
 from diffusion_framework.data.rotation import pose9d_to_pose, pose_to_pose9d
 from diffusion_framework.model.encoders import ObsEncoder
 
@@ -107,12 +108,16 @@ class DiffusionPolicy(nn.Module):
         self.normalizer.to(self.device)
 
     def _prepare_obs(self, obs: Mapping) -> dict[str, torch.Tensor]:
-        """RAW obs dict (B, To, ...) -> tensors on this device with low-dim keys normalised."""
+        """RAW obs dict (B, To, ...) -> tensors on this device with low-dim keys normalised.
+
+        Images may come as float in [0, 1] or as uint8 in 0..255 (scaled here, on the device).
+        """
         out = {}
         for key in self.encoder.rgb_keys + self.low_dim_keys:
             if key not in obs:
                 raise KeyError(f"observation lacks {key!r}; has {sorted(obs)}")
-            x = torch.as_tensor(obs[key], dtype=torch.float32, device=self.device)
+            x = torch.as_tensor(obs[key], device=self.device)
+            x = images_to_float(x) if x.dtype == torch.uint8 else x.to(torch.float32)
             if x.ndim < 3 or x.shape[1] != self.n_obs_steps:
                 raise ValueError(
                     f"obs[{key!r}] has shape {tuple(x.shape)}; expected (B, n_obs_steps={self.n_obs_steps}, ...)"

@@ -1,0 +1,23 @@
+# @package _global_
+# The README's main job: a small ResNet18 / UNet policy that learns pick_place on a 2-core
+# CPU within minutes (32x32 cameras, set at collection time with task.image_size=[32,32]).
+# The paper's sizes are the defaults of conf/train.yaml; drop this preset on a GPU.
+defaults:
+  - override /encoder: resnet18
+  - override /denoiser: unet
+
+encoder:
+  feature_dim: 64                # project each camera's 512 features to 64
+denoiser:
+  down_dims: [64, 128, 256]
+training:
+  num_epochs: 8
+  checkpoint_every: 2
+  lr_warmup_steps: 50
+optimizer:
+  lr: 3.0e-4
+dataloader:
+  batch_size: 32
+  num_workers: 0                 # the buffer is in memory; workers only add copies on 2 cores
+val_dataloader:
+  num_workers: 0
