@@ -154,8 +154,10 @@ def test_train_py_multi_task_end_to_end(tmp_path):
     obs = {"camera_0": torch.rand(size), "camera_1": torch.rand(size),
            "state": torch.tensor([[0.4, 0.4, 0.4, 3.0, 0.0, 0.0, 500.0]] * 2)[None]}
     assert policy.predict_action(obs)["action"].shape == (1, 4, 7)
-    epochs = [r["epoch"] for r in read_log(runs[0]) if "val_loss" in r]
-    assert epochs == [1, 2, 3]
+    val_rows = [r for r in read_log(runs[0]) if "val_loss" in r]
+    assert [r["epoch"] for r in val_rows] == [1, 2, 3]
+    for row in val_rows:  # every validation reports the policy's errors in interpretable units
+        assert row["val_position_error_m"] > 0 and row["val_gripper_error_pwm"] >= 0 and row["val_action_mse"] > 0
 
 
 def test_table1_ablation_preset_holds_the_four_combinations():

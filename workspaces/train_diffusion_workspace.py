@@ -172,17 +172,21 @@ class TrainDiffusionWorkspace(BaseWorkspace):
 
     @torch.no_grad()
     def validate(self, loader: DataLoader) -> dict[str, float]:
-        """Val loss over the val set and action MSE (RAW units) of predict_action on a few batches."""
+        """Val loss over the val set, and on a few batches the errors of predict_action against the
+        demonstrated chunk: action MSE (RAW units, dominated by the PWM), the position error in
+        metres and the gripper error in PWM units, which say more about a policy than the MSE."""
         policy = self.eval_policy.eval()
-        losses, errors = [], []
+        losses, errors = [], {"val_action_mse": [], "val_position_error_m": [], "val_gripper_error_pwm": []}
         for i, batch in enumerate(loader):
             batch = to_device(batch, self.device)
             with torch.autocast("cuda", dtype=torch.bfloat16, enabled=self.amp):
                 losses.append(policy.compute_loss(batch).item())
                 if i < self.cfg.training.val_mse_batches:
-                    pred = policy.predict_action(batch["obs"])["action_pred"]
-                    errors.append(torch.mean((pred.float() - batch["action"]) ** 2).item())
-        return {"val_loss": float(np.mean(losses)), "val_action_mse": float(np.mean(errors))}
+                    diff = policy.predict_action(batch["obs"])["action_pred"].float() - batch["action"]
+                    errors["val_action_mse"].append(torch.mean(diff ** 2).item())
+                    errors["val_position_error_m"].append(diff[..., :3].norm(dim=-1).mean().item())
+                    errors["val_gripper_error_pwm"].append(diff[..., -1].abs().mean().item())
+        return {"val_loss": float(np.mean(losses)), **{k: float(np.mean(v)) for k, v in errors.items()}}
 
     def setup(self) -> None:
         """Data, LR schedule, and the starting state: resumed, initialised from a run, or fresh."""

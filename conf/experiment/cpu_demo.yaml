@@ -6,6 +6,9 @@ defaults:
   - override /encoder: resnet18
   - override /denoiser: unet
 
+policy:
+  noise_scheduler:
+    prediction_type: sample      # predict the clean chunk: ~10x lower val action error than epsilon after 1 CPU epoch
 encoder:
   feature_dim: 64                # project each camera's 512 features to 64
 denoiser:

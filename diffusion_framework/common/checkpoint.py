@@ -4,51 +4,51 @@ from __future__ import annotations
 import os
 import shutil
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import torch
+
+
+@contextmanager
+def _replaced_atomically(path: str) -> Iterator[str]:
+    """A fresh temporary path beside `path`: renamed over `path` if the block succeeds, removed if not."""
+    directory = os.path.dirname(os.path.abspath(path))
+    os.makedirs(directory, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".ckpt", dir=directory)
+    os.close(fd)
+    try:
+        yield tmp
+        os.replace(tmp, path)  # atomic on POSIX and Windows
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
 
 
 def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> str:
     """Write `payload` to `path` so that a crash never leaves a half-written file behind.
 
     The bytes go to a temporary file in the same directory, are flushed to disk, and the file is
-    then renamed over `path` (`os.replace` is atomic on POSIX and Windows).
+    then renamed over `path`.
     """
     path = os.fspath(path)
-    directory = os.path.dirname(os.path.abspath(path))
-    os.makedirs(directory, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".ckpt", dir=directory)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(payload, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+    with _replaced_atomically(path) as tmp, open(tmp, "wb") as f:
+        torch.save(payload, f)
+        f.flush()
+        os.fsync(f.fileno())
     return path
 
 
 def copy_checkpoint(src: str | os.PathLike, dst: str | os.PathLike) -> str:
     """Make `dst` a copy of checkpoint `src` (a hard link where the file system allows), atomically."""
     dst = os.fspath(dst)
-    os.makedirs(os.path.dirname(os.path.abspath(dst)), exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".ckpt", dir=os.path.dirname(os.path.abspath(dst)))
-    os.close(fd)
-    os.remove(tmp)
-    try:
+    with _replaced_atomically(dst) as tmp:
+        os.remove(tmp)  # os.link needs a free name
         try:
             os.link(src, tmp)
         except OSError:
             shutil.copyfile(src, tmp)
-        os.replace(tmp, dst)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
     return dst
 
 

@@ -189,7 +189,7 @@ class RobotEnv:
         if not self._recorder.active:
             raise RuntimeError("RobotEnv.end_episode without start_episode")
         stats_meta = self.stats.as_meta(self.clock.now())
-        log.info("episode end (save=%s, %d steps): %s", save, len(self._recorder), stats_meta)
+        log.debug("episode end (save=%s, %d steps): %s", save, len(self._recorder), stats_meta)
         if not save or len(self._recorder) == 0:
             self._recorder.discard()
             return None
