@@ -6,6 +6,8 @@ defaults:
   - override /encoder: resnet18
   - override /denoiser: unet
 
+n_obs_steps: 1                   # one frame per camera: 1.33x the training steps per CPU minute
+
 policy:
   noise_scheduler:
     prediction_type: sample      # predict the clean chunk: ~10x lower val action error than epsilon after 1 CPU epoch
@@ -14,8 +16,8 @@ encoder:
 denoiser:
   down_dims: [64, 128, 256]
 training:
-  num_epochs: 8
-  checkpoint_every: 2
+  num_epochs: 12
+  checkpoint_every: 3
   lr_warmup_steps: 50
 optimizer:
   lr: 3.0e-4
