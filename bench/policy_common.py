@@ -19,10 +19,11 @@ def arch_name(encoder: str, denoiser: str) -> str:
     return f"{encoder}-{denoiser}"
 
 
-def compose_arch(encoder: str, denoiser: str, extra: list[str] = ()) -> DictConfig:
+def compose_arch(encoder: str, denoiser: str, extra: list[str] = (), image_size: int = IMAGE_SIZE,
+                 n_obs_steps: int = N_OBS_STEPS) -> DictConfig:
     """conf/train.yaml for one architecture at the paper's sizes (96x96 cameras, horizon 16)."""
-    overrides = [f"encoder={encoder}", f"denoiser={denoiser}", f"task.image_size=[{IMAGE_SIZE},{IMAGE_SIZE}]",
-                 f"horizon={HORIZON}", f"n_obs_steps={N_OBS_STEPS}", "training.device=cpu",
+    overrides = [f"encoder={encoder}", f"denoiser={denoiser}", f"task.image_size=[{image_size},{image_size}]",
+                 f"horizon={HORIZON}", f"n_obs_steps={n_obs_steps}", "training.device=cpu",
                  "logging.mode=disabled", *extra]
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         return compose(config_name="train", overrides=overrides)
@@ -35,18 +36,20 @@ def synthetic_raw(n: int, rng: np.random.Generator) -> np.ndarray:
     return np.concatenate([pos, rot, rng.uniform(200, 1000, (n, 1))], axis=1).astype(np.float32)
 
 
-def fit_synthetic_normalizer(policy: torch.nn.Module, seed: int = 0) -> None:
+def fit_synthetic_normalizer(policy: torch.nn.Module, seed: int = 0, n_windows: int = 100) -> None:
     rng = np.random.default_rng(seed)
-    policy.fit_normalizer({"action": synthetic_raw(1000, rng), "state": synthetic_raw(1000, rng)})
+    policy.fit_normalizer({
+        "action": synthetic_raw(n_windows * policy.horizon, rng).reshape(n_windows, policy.horizon, 7),
+        "state": synthetic_raw(n_windows * policy.n_obs_steps, rng).reshape(n_windows, policy.n_obs_steps, 7)})
 
 
-def synthetic_batch(batch: int, seed: int = 0) -> dict:
+def synthetic_batch(batch: int, seed: int = 0, image_size: int = IMAGE_SIZE, n_obs_steps: int = N_OBS_STEPS) -> dict:
     """A training batch {"obs": ..., "action": ...} in the dataset's format."""
     g = torch.Generator().manual_seed(seed)
     rng = np.random.default_rng(seed)
-    image = (batch, N_OBS_STEPS, 3, IMAGE_SIZE, IMAGE_SIZE)
+    image = (batch, n_obs_steps, 3, image_size, image_size)
     return {
         "obs": {"camera_0": torch.rand(image, generator=g), "camera_1": torch.rand(image, generator=g),
-                "state": torch.from_numpy(synthetic_raw(batch * N_OBS_STEPS, rng).reshape(batch, N_OBS_STEPS, 7))},
+                "state": torch.from_numpy(synthetic_raw(batch * n_obs_steps, rng).reshape(batch, n_obs_steps, 7))},
         "action": torch.from_numpy(synthetic_raw(batch * HORIZON, rng).reshape(batch, HORIZON, 7)),
     }

@@ -36,6 +36,7 @@ policy:
   n_obs_steps: ${n_obs_steps}
   n_action_steps: ${n_action_steps}
   rotation_6d: true              # learn poses with a 6-D rotation; false: raw rotation vectors
+  relative_position: false       # true: learn the chunk's positions as offsets from the arm's current position
   inference_scheduler: ddim      # default sampler of predict_action; eval may change it
   num_inference_steps: 10
 
@@ -60,6 +61,7 @@ optimizer:
   betas: [0.95, 0.999]
   eps: 1.0e-8
   weight_decay: 1.0e-6
+  fused: true                    # one fused AdamW kernel over all parameters (CPU and CUDA); false: per-tensor loop
 
 ema:
   update_after_step: 0

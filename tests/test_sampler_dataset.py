@@ -205,3 +205,14 @@ def test_raw_obs_to_policy_obs_any_leading_dims(rng):
         raw_obs_to_policy_obs({k: v for k, v in raw.items() if k != "robot_gripper_pwm"}, SHAPE_META)
     with pytest.raises(ObsSpecError, match=r"shape_meta expects \(7,\)"):
         raw_obs_to_policy_obs({**raw, "robot_gripper_pwm": np.zeros((3, 2, 2))}, SHAPE_META)
+
+
+def test_low_dim_windows_are_the_training_windows_without_images(buffer_path):
+    ds = EpisodeDataset(buffer_path, SHAPE_META, horizon=4, n_obs_steps=2, n_action_steps=2, val_ratio=0.3, seed=1)
+    windows = ds.low_dim_windows()
+    assert sorted(windows) == ["action", "state"]
+    assert windows["action"].shape == (len(ds), 4, 7) and windows["state"].shape == (len(ds), 2, 7)
+    for i in [0, 7, len(ds) - 1]:
+        item = ds[i]
+        np.testing.assert_array_equal(windows["action"][i], item["action"].numpy())
+        np.testing.assert_array_equal(windows["state"][i], item["obs"]["state"].numpy())

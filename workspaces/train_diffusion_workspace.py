@@ -73,7 +73,8 @@ class TrainDiffusionWorkspace(BaseWorkspace):
         self.ema = EMA(self.model, **cfg.ema) if cfg.training.use_ema else None
         self.optimizer = torch.optim.AdamW(self.model.parameters(), lr=cfg.optimizer.lr,
                                            betas=tuple(cfg.optimizer.betas), eps=cfg.optimizer.eps,
-                                           weight_decay=cfg.optimizer.weight_decay)
+                                           weight_decay=cfg.optimizer.weight_decay,
+                                           fused=bool(cfg.optimizer.get("fused", True)))
         self.loader_generator = torch.Generator()
         self.lr_scheduler = None  # needs the number of batches per epoch; built in run()
         self.amp = bool(cfg.training.amp) and self.device.type == "cuda"
@@ -140,9 +141,7 @@ class TrainDiffusionWorkspace(BaseWorkspace):
         return train, val
 
     def _fit_normalizer(self, train_set: EpisodeDataset) -> None:
-        data = {"action": train_set.get_all_actions()}
-        data.update({key: train_set.get_all_obs(key) for key in self.model.low_dim_keys})
-        self.model.fit_normalizer(data, mode=self.cfg.dataset.normalizer_mode)
+        self.model.fit_normalizer(train_set.low_dim_windows(), mode=self.cfg.dataset.normalizer_mode)
 
     def _init_from(self, path: str) -> None:
         """Start from another run's weights (model + EMA); optimiser and epochs start fresh."""
@@ -160,7 +159,7 @@ class TrainDiffusionWorkspace(BaseWorkspace):
             loss = self.model.compute_loss(to_device(batch, self.device))
         loss.backward()
         if self.cfg.training.grad_clip_norm:
-            torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.training.grad_clip_norm)
+            torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.training.grad_clip_norm, foreach=True)
         self.optimizer.step()
         self.optimizer.zero_grad(set_to_none=True)
         if self.lr_scheduler is not None:  # None only outside run() (benchmarks)

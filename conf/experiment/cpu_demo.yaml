@@ -9,18 +9,21 @@ defaults:
 n_obs_steps: 1                   # one frame per camera: 1.33x the training steps per CPU minute
 
 policy:
+  relative_position: true        # chunks start where the arm is: with absolute targets a briefly trained policy
+                                 # reads its position from the images, ignores the state and jumps between chunks
   noise_scheduler:
     prediction_type: sample      # predict the clean chunk: ~10x lower val action error than epsilon after 1 CPU epoch
 encoder:
   feature_dim: 64                # project each camera's 512 features to 64
+  crop_ratio: 1.0                # no random crop: in 10 epochs it costs more (lost object positions) than it gives
 denoiser:
   down_dims: [64, 128, 256]
 training:
-  num_epochs: 12
-  checkpoint_every: 3
+  num_epochs: 10
+  checkpoint_every: 2
   lr_warmup_steps: 50
 optimizer:
-  lr: 3.0e-4
+  lr: 1.0e-3
 dataloader:
   batch_size: 32
   num_workers: 0                 # the buffer is in memory; workers only add copies on 2 cores

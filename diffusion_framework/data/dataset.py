@@ -144,6 +144,22 @@ class EpisodeDataset(torch.utils.data.Dataset):
                 items[pos] = {"obs": {k: v[j] for k, v in obs.items()}, "action": action[j]}
         return items
 
+    def low_dim_windows(self) -> dict[str, np.ndarray]:
+        """Every training window without its images: {"action": (W, horizon, Da), <low_dim name>:
+        (W, n_obs_steps, D)}, RAW float32. What the policy sees, padding included (fit the normalizer on it)."""
+        names = [n for n, s in self._specs.items() if s["type"] == "low_dim"]
+        specs = {n: self._specs[n] for n in names}
+        parts: dict[str, list[np.ndarray]] = {k: [] for k in [ACTION_KEY, *names]}
+        for sampler, readers in zip(self.samplers, self._readers):
+            if len(sampler) == 0:
+                continue
+            keys = [ACTION_KEY, *(k for n in names for k in specs[n]["keys"])]
+            raw = sampler.sample(np.arange(len(sampler)), {k: readers[k] for k in keys})
+            parts[ACTION_KEY].append(np.asarray(raw[ACTION_KEY], dtype=np.float32))
+            for name, value in convert_raw_obs(raw, specs).items():
+                parts[name].append(value)
+        return {k: np.concatenate(v) if v else np.zeros((0,), np.float32) for k, v in parts.items()}
+
     def _episode_rows(self, key: str) -> np.ndarray:
         """All rows of `key` over the selected (non-skipped) episodes of every buffer."""
         parts = []

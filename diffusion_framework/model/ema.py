@@ -43,8 +43,9 @@ class EMA:
     def step(self, model: nn.Module) -> None:
         """Blend the trained model's current weights into the average."""
         d = self.decay(self.optimization_step)
-        for ema_p, p in zip(self.model.parameters(), model.parameters()):
-            ema_p.mul_(d).add_(p.detach().to(ema_p.dtype), alpha=1.0 - d)
+        averaged, trained = list(self.model.parameters()), [p.detach() for p in model.parameters()]
+        if averaged:  # one multi-tensor kernel per op instead of one per parameter
+            torch._foreach_lerp_(averaged, [p.to(a.dtype) for a, p in zip(averaged, trained)], 1.0 - d)
         for ema_b, b in zip(self.model.buffers(), model.buffers()):
             ema_b.copy_(b)
         self.optimization_step += 1

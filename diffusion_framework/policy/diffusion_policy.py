@@ -2,7 +2,9 @@
 
 Inputs and outputs are RAW (unnormalised, rotation-vector form). Internally, poses are learned in
 a 6-D continuous rotation representation (`rotation_6d=True`) and everything is normalised by the
-`LinearNormalizer` stored in this module's state dict.
+`LinearNormalizer` stored in this module's state dict. With `relative_position=True` the chunk's
+positions are learned as offsets from the end-effector position of the last observation step, so
+a chunk always starts where the arm is, whatever the images suggest.
 """
 from __future__ import annotations
 
@@ -49,6 +51,7 @@ class DiffusionPolicy(nn.Module):
         rotation_6d: bool = True,
         inference_scheduler: str = "ddim",
         num_inference_steps: int = 10,
+        relative_position: bool = False,
     ):
         super().__init__()
         if n_obs_steps - 1 + n_action_steps > horizon:
@@ -72,6 +75,12 @@ class DiffusionPolicy(nn.Module):
                 if list(meta.get("keys", []))[:1] == [POSE_KEY] and int(meta["shape"][0]) == 7:
                     self.rotated_keys.add(key)
                     meta["shape"] = [10]
+        self.relative_position = relative_position
+        self.pose_obs_key = next((k for k in self.low_dim_keys if list(obs_meta[k].get("keys", []))[:1] == [POSE_KEY]),
+                                 None)
+        if relative_position and self.pose_obs_key is None:
+            raise ValueError(f"relative_position needs a low_dim observation whose keys start with {POSE_KEY!r} "
+                             f"(the arm's position); shape_meta.obs has low_dim {self.low_dim_keys}")
         learning_meta = {"obs": obs_meta, "action": {"shape": [self.learning_action_dim]}}
         self.encoder = encoder(shape_meta=learning_meta, image_size=image_size)
         self.denoiser = denoiser(
@@ -95,15 +104,37 @@ class DiffusionPolicy(nn.Module):
         rotated = key in self.rotated_keys or (key == "action" and self.rotation_6d)
         return pose_pwm_to_learning(x) if rotated else x
 
+    def _position_anchor(self, obs: Mapping) -> torch.Tensor:
+        """(B, 1, 3) RAW end-effector position at the last observation step."""
+        pose = torch.as_tensor(obs[self.pose_obs_key], dtype=torch.float32, device=self.device)
+        return pose[:, -1:, :3]
+
+    def _actions_to_frame(self, action: torch.Tensor, obs: Mapping) -> torch.Tensor:
+        """RAW actions -> the frame they are learned in (positions relative to the arm, or as they are)."""
+        if not self.relative_position:
+            return action
+        return torch.cat([action[..., :3] - self._position_anchor(obs), action[..., 3:]], dim=-1)
+
+    def _actions_from_frame(self, action: torch.Tensor, obs: Mapping) -> torch.Tensor:
+        """Inverse of `_actions_to_frame`."""
+        if not self.relative_position:
+            return action
+        return torch.cat([action[..., :3] + self._position_anchor(obs), action[..., 3:]], dim=-1)
+
     def fit_normalizer(self, data: Mapping[str, np.ndarray | torch.Tensor], mode: str = "limits") -> None:
-        """Fit on RAW arrays: "action" (N, action_dim) and every low-dim obs key (N, dim)."""
+        """Fit on RAW training windows: "action" (W, horizon, action_dim) and every low-dim obs key
+        (W, n_obs_steps, dim). Flat rows (N, dim) are accepted too, except with relative_position,
+        whose action offsets only exist per window."""
         missing = [k for k in ["action", *self.low_dim_keys] if k not in data]
         if missing:
             raise KeyError(f"fit_normalizer: missing {missing}; got {sorted(data)}")
-        learning = {
-            k: self._to_learning(k, torch.as_tensor(np.asarray(data[k]), dtype=torch.float32))
-            for k in ["action", *self.low_dim_keys]
-        }
+        tensors = {k: torch.as_tensor(np.asarray(data[k]), dtype=torch.float32) for k in ["action", *self.low_dim_keys]}
+        if tensors["action"].ndim == 3:
+            tensors["action"] = self._actions_to_frame(tensors["action"].to(self.device), tensors).cpu()
+        elif self.relative_position:
+            raise ValueError("fit_normalizer: relative_position needs windows, action (W, horizon, dim) and "
+                             f"{self.pose_obs_key!r} (W, n_obs_steps, dim); got action {tuple(tensors['action'].shape)}")
+        learning = {k: self._to_learning(k, v.reshape(-1, v.shape[-1])) for k, v in tensors.items()}
         self.normalizer.fit(learning, mode=mode)
         self.normalizer.to(self.device)
 
@@ -140,7 +171,7 @@ class DiffusionPolicy(nn.Module):
             raise ValueError(
                 f"batch['action'] has shape {tuple(action.shape)}; expected (B, {self.horizon}, {self.action_dim})"
             )
-        x0 = self.normalizer["action"].normalize(self._to_learning("action", action))
+        x0 = self.normalizer["action"].normalize(self._to_learning("action", self._actions_to_frame(action, batch["obs"])))
         noise = torch.randn_like(x0)
         sched = self.noise_scheduler
         t = torch.randint(0, sched.config.num_train_timesteps, (x0.shape[0],), device=x0.device)
@@ -187,5 +218,6 @@ class DiffusionPolicy(nn.Module):
         action_pred = self.normalizer["action"].unnormalize(trajectory)
         if self.rotation_6d:
             action_pred = learning_to_pose_pwm(action_pred)
+        action_pred = self._actions_from_frame(action_pred, obs)
         start = self.n_obs_steps - 1
         return {"action": action_pred[:, start : start + self.n_action_steps], "action_pred": action_pred}

@@ -43,9 +43,9 @@ class ObjectSpec:
 class CameraPlacement:
     """A fixed camera looking from `pos` at `lookat` with vertical field of view `fovy` (degrees)."""
 
-    pos: tuple[float, float, float] = (0.62, 0.0, 0.62)
-    lookat: tuple[float, float, float] = (-0.02, 0.0, 0.08)
-    fovy: float = 55.0
+    pos: tuple[float, float, float] = (0.38, 0.0, 0.62)
+    lookat: tuple[float, float, float] = (-0.02, 0.0, 0.02)
+    fovy: float = 48.0
 
 
 @dataclass(frozen=True)
