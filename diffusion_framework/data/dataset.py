@@ -149,11 +149,11 @@ class EpisodeDataset(torch.utils.data.Dataset):
         (W, n_obs_steps, D)}, RAW float32. What the policy sees, padding included (fit the normalizer on it)."""
         names = [n for n, s in self._specs.items() if s["type"] == "low_dim"]
         specs = {n: self._specs[n] for n in names}
+        keys = [ACTION_KEY, *(k for n in names for k in specs[n]["keys"])]
         parts: dict[str, list[np.ndarray]] = {k: [] for k in [ACTION_KEY, *names]}
         for sampler, readers in zip(self.samplers, self._readers):
             if len(sampler) == 0:
                 continue
-            keys = [ACTION_KEY, *(k for n in names for k in specs[n]["keys"])]
             raw = sampler.sample(np.arange(len(sampler)), {k: readers[k] for k in keys})
             parts[ACTION_KEY].append(np.asarray(raw[ACTION_KEY], dtype=np.float32))
             for name, value in convert_raw_obs(raw, specs).items():

@@ -1,7 +1,8 @@
 """Per-key affine normalisation y = x * scale + offset, kept in a module's state_dict.
 
-Fit it on the training episodes only (`EpisodeDataset.get_all_actions()` / `get_all_states()`
-return exactly those), store it inside the policy, and a checkpoint brings it back.
+Fit it on the training episodes only (`EpisodeDataset.low_dim_windows()`, which the workspace
+uses, or `get_all_actions()` / `get_all_states()` return exactly those), store it inside the
+policy, and a checkpoint brings it back.
 """
 from __future__ import annotations
 

@@ -64,20 +64,19 @@ class DiffusionPolicy(nn.Module):
         self.action_dim = int(shape_meta["action"]["shape"][0])
         obs_meta = {k: dict(v) for k, v in shape_meta["obs"].items()}
         self.low_dim_keys = [k for k, m in obs_meta.items() if m["type"] == "low_dim"]
+        pose_keys = [k for k in self.low_dim_keys if list(obs_meta[k].get("keys", []))[:1] == [POSE_KEY]]
         self.rotated_keys = set()
         if rotation_6d:
             if self.action_dim != 7:
                 raise ValueError(
                     f"rotation_6d needs 7-D pose+PWM actions; shape_meta.action.shape={self.action_dim}"
                 )
-            for key in self.low_dim_keys:
-                meta = obs_meta[key]
-                if list(meta.get("keys", []))[:1] == [POSE_KEY] and int(meta["shape"][0]) == 7:
+            for key in pose_keys:
+                if int(obs_meta[key]["shape"][0]) == 7:
                     self.rotated_keys.add(key)
-                    meta["shape"] = [10]
+                    obs_meta[key]["shape"] = [10]
         self.relative_position = relative_position
-        self.pose_obs_key = next((k for k in self.low_dim_keys if list(obs_meta[k].get("keys", []))[:1] == [POSE_KEY]),
-                                 None)
+        self.pose_obs_key = pose_keys[0] if pose_keys else None
         if relative_position and self.pose_obs_key is None:
             raise ValueError(f"relative_position needs a low_dim observation whose keys start with {POSE_KEY!r} "
                              f"(the arm's position); shape_meta.obs has low_dim {self.low_dim_keys}")
@@ -104,22 +103,21 @@ class DiffusionPolicy(nn.Module):
         rotated = key in self.rotated_keys or (key == "action" and self.rotation_6d)
         return pose_pwm_to_learning(x) if rotated else x
 
-    def _position_anchor(self, obs: Mapping) -> torch.Tensor:
-        """(B, 1, 3) RAW end-effector position at the last observation step."""
-        pose = torch.as_tensor(obs[self.pose_obs_key], dtype=torch.float32, device=self.device)
-        return pose[:, -1:, :3]
+    def _shift_positions(self, action: torch.Tensor, obs: Mapping, sign: float) -> torch.Tensor:
+        """`action` with `sign` x the arm's RAW position at the last observation step added to its xyz
+        (on the action's device); unchanged unless relative_position."""
+        if not self.relative_position:
+            return action
+        arm = torch.as_tensor(obs[self.pose_obs_key], dtype=action.dtype, device=action.device)[:, -1:, :3]
+        return torch.cat([action[..., :3] + sign * arm, action[..., 3:]], dim=-1)
 
     def _actions_to_frame(self, action: torch.Tensor, obs: Mapping) -> torch.Tensor:
         """RAW actions -> the frame they are learned in (positions relative to the arm, or as they are)."""
-        if not self.relative_position:
-            return action
-        return torch.cat([action[..., :3] - self._position_anchor(obs), action[..., 3:]], dim=-1)
+        return self._shift_positions(action, obs, -1.0)
 
     def _actions_from_frame(self, action: torch.Tensor, obs: Mapping) -> torch.Tensor:
         """Inverse of `_actions_to_frame`."""
-        if not self.relative_position:
-            return action
-        return torch.cat([action[..., :3] + self._position_anchor(obs), action[..., 3:]], dim=-1)
+        return self._shift_positions(action, obs, 1.0)
 
     def fit_normalizer(self, data: Mapping[str, np.ndarray | torch.Tensor], mode: str = "limits") -> None:
         """Fit on RAW training windows: "action" (W, horizon, action_dim) and every low-dim obs key
@@ -130,7 +128,7 @@ class DiffusionPolicy(nn.Module):
             raise KeyError(f"fit_normalizer: missing {missing}; got {sorted(data)}")
         tensors = {k: torch.as_tensor(np.asarray(data[k]), dtype=torch.float32) for k in ["action", *self.low_dim_keys]}
         if tensors["action"].ndim == 3:
-            tensors["action"] = self._actions_to_frame(tensors["action"].to(self.device), tensors).cpu()
+            tensors["action"] = self._actions_to_frame(tensors["action"], tensors)
         elif self.relative_position:
             raise ValueError("fit_normalizer: relative_position needs windows, action (W, horizon, dim) and "
                              f"{self.pose_obs_key!r} (W, n_obs_steps, dim); got action {tuple(tensors['action'].shape)}")
