@@ -144,3 +144,17 @@ def test_cli_sigint_keeps_saved_episodes(tmp_path):
     rb = ReplayBuffer.open(path)
     rb.validate()
     assert 1 <= rb.n_episodes < 200
+
+
+def test_a_signal_stops_collection_at_the_next_tick_not_where_it_lands():
+    from diffusion_framework.env.collection import _InterruptBetweenTicks
+
+    with _InterruptBetweenTicks() as interrupt:
+        os.kill(os.getpid(), signal.SIGINT)  # lands here, e.g. inside a render or an episode write
+        time.sleep(0.05)                     # ...which goes on undisturbed
+        with pytest.raises(KeyboardInterrupt, match=f"signal {int(signal.SIGINT)}"):
+            interrupt.check()                # the loop stops at its next tick
+        with pytest.raises(KeyboardInterrupt, match="twice"):
+            os.kill(os.getpid(), signal.SIGTERM)  # a second signal does not wait
+            time.sleep(0.05)
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler

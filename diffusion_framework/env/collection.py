@@ -4,6 +4,7 @@ from __future__ import annotations
 import io
 import signal
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -53,23 +54,37 @@ class CollectionSummary:
         return out.getvalue()
 
 
-class _TerminateAsInterrupt:
-    """Turn SIGTERM into KeyboardInterrupt while collecting, so a kill cleans up like Ctrl-C."""
+class _InterruptBetweenTicks:
+    """Ctrl-C or SIGTERM while collecting ends the loop at the next control tick, not wherever the
+    signal lands: a KeyboardInterrupt raised inside a ctypes call (MuJoCo's renderer) arrives as
+    ctypes.ArgumentError, and one inside an episode write would cut it short. `check()` raises
+    KeyboardInterrupt once a signal came; a second signal raises at once, for a loop that hangs."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self):
+        self.requested: int | None = None
+        self._old: dict[int, object] = {}
 
     def __enter__(self):
         try:
-            self._old = signal.signal(signal.SIGTERM, self._raise)
-        except ValueError:  # not the main thread
-            self._old = None
+            self._old = {s: signal.signal(s, self._on_signal) for s in self.SIGNALS}
+        except ValueError:  # not the main thread: signals keep their handlers
+            self._old = {}
         return self
 
-    @staticmethod
-    def _raise(signum, frame):
-        raise KeyboardInterrupt(f"signal {signum}")
+    def _on_signal(self, signum, frame):
+        if self.requested is not None:
+            raise KeyboardInterrupt(f"signal {signum} (twice)")
+        self.requested = signum
+
+    def check(self) -> None:
+        if self.requested is not None:
+            raise KeyboardInterrupt(f"signal {self.requested}")
 
     def __exit__(self, *exc):
-        if self._old is not None:
-            signal.signal(signal.SIGTERM, self._old)
+        for s, old in self._old.items():
+            signal.signal(s, old)
 
 
 def _read_action(env: RobotEnv, teleop: Teleop) -> tuple[np.ndarray, frozenset]:
@@ -89,14 +104,17 @@ def _send(env: RobotEnv, action: np.ndarray, realtime: bool, wall_start: float) 
 
 
 def run_episode(env: RobotEnv, teleop: Teleop, case: int, meta: dict, summary: CollectionSummary, *,
-                seed: int, discard_failed: bool, time_limit_s: float, realtime: bool = False) -> None:
+                seed: int, discard_failed: bool, time_limit_s: float, realtime: bool = False,
+                check_interrupt: Callable[[], None] = lambda: None) -> None:
     """Reset to `case`; the operator may move the arm before pressing start; record until save,
-    discard, quit or the task's time limit; then save or discard and update `summary`."""
+    discard, quit or the task's time limit; then save or discard and update `summary`.
+    `check_interrupt` runs before every tick (it raises KeyboardInterrupt to stop)."""
     env.reset(case, seed=seed)
     teleop.reset(seed=seed)
     marked_success, outcome = False, None
     t0 = wall0 = 0.0
     while outcome is None:
+        check_interrupt()
         wall = time.monotonic()
         action, events = _read_action(env, teleop)
         if TeleopEvent.QUIT in events:
@@ -154,7 +172,7 @@ def collect(env: RobotEnv, teleop: Teleop, n_episodes: int, operator: str, *, st
     time_limit = env.task.time_limit_s if env.task else float("inf")
     max_attempts = 3 * n_episodes + 10 if max_attempts is None else max_attempts
     bar = tqdm(total=n_episodes, desc=f"collect {env.task.name if env.task else ''}", disable=not progress)
-    with _TerminateAsInterrupt():
+    with _InterruptBetweenTicks() as interrupt:
         try:
             teleop.start()
             attempt = 0
@@ -163,7 +181,8 @@ def collect(env: RobotEnv, teleop: Teleop, n_episodes: int, operator: str, *, st
                 meta = {"operator": operator, "case": case, **(extra_meta or {})}
                 saved_before = summary.saved
                 run_episode(env, teleop, case, meta, summary, seed=seed * 1_000_003 + attempt,
-                            discard_failed=discard_failed, time_limit_s=time_limit, realtime=realtime)
+                            discard_failed=discard_failed, time_limit_s=time_limit, realtime=realtime,
+                            check_interrupt=interrupt.check)
                 attempt += 1
                 bar.update(summary.saved - saved_before)
                 bar.set_postfix(case=case, discarded=summary.discarded_by_operator + summary.discarded_failed)
