@@ -149,6 +149,7 @@ def test_cli_sigint_keeps_saved_episodes(tmp_path):
 def test_a_signal_stops_collection_at_the_next_tick_not_where_it_lands():
     from diffusion_framework.env.collection import _InterruptBetweenTicks
 
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     with _InterruptBetweenTicks() as interrupt:
         os.kill(os.getpid(), signal.SIGINT)  # lands here, e.g. inside a render or an episode write
         time.sleep(0.05)                     # ...which goes on undisturbed
@@ -157,4 +158,4 @@ def test_a_signal_stops_collection_at_the_next_tick_not_where_it_lands():
         with pytest.raises(KeyboardInterrupt, match="twice"):
             os.kill(os.getpid(), signal.SIGTERM)  # a second signal does not wait
             time.sleep(0.05)
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert {s: signal.getsignal(s) for s in before} == before  # whatever they were (CI may ignore SIGINT)
