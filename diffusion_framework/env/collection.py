@@ -87,18 +87,21 @@ class _InterruptBetweenTicks:
             signal.signal(s, old)
 
 
-def _read_action(env: RobotEnv, teleop: Teleop) -> tuple[np.ndarray, frozenset]:
-    """Read the device once: its target, or (clutch engaged) the held pose with its gripper command."""
+def _read_action(env: RobotEnv, teleop: Teleop) -> tuple[np.ndarray, np.ndarray | None, frozenset]:
+    """Read the device once: its target, or (clutch engaged) the held pose with its gripper command;
+    and the device's injected perturbation of the executed position (None: none)."""
     cmd = teleop.read(env.robot_state())
     action = env.hold_action()
     if cmd.target_pose is not None:
         action[:6] = cmd.target_pose
     action[6] = cmd.gripper_pwm
-    return action, cmd.events
+    return action, cmd.perturbation, cmd.events
 
 
-def _send(env: RobotEnv, action: np.ndarray, realtime: bool, wall_start: float) -> None:
-    env.exec_actions(action[None], np.array([env.clock.now() + env.control_period]))
+def _send(env: RobotEnv, action: np.ndarray, perturbation: np.ndarray | None, realtime: bool,
+          wall_start: float) -> None:
+    env.exec_actions(action[None], np.array([env.clock.now() + env.control_period]),
+                     perturbations=None if perturbation is None else np.asarray(perturbation, float)[None])
     if realtime:  # simulated time advances instantly; a person needs it paced at wall speed
         time.sleep(max(0.0, env.control_period - (time.monotonic() - wall_start)))
 
@@ -116,7 +119,7 @@ def run_episode(env: RobotEnv, teleop: Teleop, case: int, meta: dict, summary: C
     while outcome is None:
         check_interrupt()
         wall = time.monotonic()
-        action, events = _read_action(env, teleop)
+        action, perturbation, events = _read_action(env, teleop)
         if TeleopEvent.QUIT in events:
             summary.quit = True
             if not env.recording:
@@ -126,7 +129,7 @@ def run_episode(env: RobotEnv, teleop: Teleop, case: int, meta: dict, summary: C
         if TeleopEvent.START in events and not env.recording:
             env.start_episode(meta)
             t0, wall0 = env.clock.now(), wall
-        _send(env, action, realtime, wall)
+        _send(env, action, perturbation, realtime, wall)
         if not env.recording:
             continue
         marked_success |= TeleopEvent.SUCCESS in events

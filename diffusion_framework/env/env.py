@@ -74,7 +74,8 @@ class RobotEnv:
         self._states: deque[RobotState] = deque(maxlen=history_len)
         self._frames: dict[str, deque[Frame]] = {k: deque(maxlen=history_len) for k in self.cameras}
         self._recorder = EpisodeRecorder()
-        self._last_target: np.ndarray | None = None
+        self._last_target: np.ndarray | None = None  # the last target recorded ...
+        self._last_sent: np.ndarray | None = None  # ... and sent (they differ only under noise injection)
         self._last_pwm: float | None = None
         self._episodes_reset = 0
         self.case: int | None = None
@@ -161,7 +162,7 @@ class RobotEnv:
         self.stats = EpisodeStats(clock_start=self.clock.now(), wall_start=time.time())
         self._poll()
         state = self._states[-1]
-        self._last_target = state.eef_pose.copy()
+        self._last_target = self._last_sent = state.eef_pose.copy()
         self._last_pwm = state.gripper_pwm
         return self.get_obs()
 
@@ -204,7 +205,8 @@ class RobotEnv:
         return self.world.is_success() if self.world is not None else None
 
     # ---- actions -----------------------------------------------------------------------------
-    def exec_actions(self, actions: np.ndarray, timestamps: np.ndarray) -> dict[str, int]:
+    def exec_actions(self, actions: np.ndarray, timestamps: np.ndarray,
+                     perturbations: np.ndarray | None = None) -> dict[str, int]:
         """Execute each (7,) action (target pose + PWM) at its timestamp; returns the counts.
 
         Stale, out-of-horizon and non-finite actions are dropped and counted. The rest are clamped
@@ -214,10 +216,20 @@ class RobotEnv:
         simulated time). Each sent action is recorded with the newest aligned observation. If
         nothing could be executed the arm holds still for one control period. Any error stops the
         robot before propagating.
+
+        `perturbations` (N, 3), collection only: metres added to each action's executed position
+        while the recorded action stays the given one (noise injection, `InjectedNoise`).
         """
         try:
             now = self.clock.now()
+            if perturbations is not None:
+                perturbations = np.asarray(perturbations, np.float64)
+                if perturbations.shape != (len(actions), 3) or not np.all(np.isfinite(perturbations)):
+                    raise ValueError(f"exec_actions: perturbations must be finite with shape ({len(actions)}, 3), "
+                                     f"got {perturbations.shape}")
             plan = schedule_actions(actions, timestamps, now, self.action_horizon_s, self.robot_action_latency_s)
+            # each kept action finds its perturbation by its timestamp (the plan drops and sorts actions)
+            offsets = {} if perturbations is None else dict(zip(np.asarray(timestamps, np.float64).tolist(), perturbations))
             counts = plan.counts
             self.stats.counts.rejected_nonfinite += counts.rejected_nonfinite
             if self.stats.counts.rejected_nonfinite > self.safety.max_nonfinite_per_episode:
@@ -228,7 +240,7 @@ class RobotEnv:
                 if send_at <= self.clock.now():  # went stale while earlier actions ran (wall clock)
                     counts.dropped_stale += 1
                     continue
-                self._send(action, send_at)
+                self._send(action, send_at, offsets.get(float(t)))
                 counts.executed += 1
                 self.clock.sleep_until(t)
                 self._poll()
@@ -246,11 +258,13 @@ class RobotEnv:
             log.debug("exec_actions counts: %s", counts.as_dict())
         return counts.as_dict()
 
-    def _send(self, action: np.ndarray, at_time: float) -> None:
+    def _send(self, action: np.ndarray, at_time: float, perturbation: np.ndarray | None = None) -> None:
         target = clamp_target(action[:6], self._last_target, self.safety)
         pwm = clamp_pwm(action[6], self.robot.pwm.low, self.robot.pwm.high)
-        self.robot.command(target, pwm, at_time)
-        self._last_target, self._last_pwm = target, pwm
+        sent = target if perturbation is None else \
+            clamp_target(np.concatenate([target[:3] + perturbation, target[3:]]), self._last_sent, self.safety)
+        self.robot.command(sent, pwm, at_time)
+        self._last_target, self._last_sent, self._last_pwm = target, sent, pwm
         if self._recorder.active:  # the row is what get_obs()[-1] shows now, plus the command sent
             t_obs = self._reference_times()[-1]
             state, frames = self._aligned(t_obs)

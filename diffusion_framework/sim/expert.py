@@ -17,6 +17,7 @@ from diffusion_framework.sim.tasks.base import PlaceStep, Task
 CARRY_CLEARANCE = 0.07  # above the tallest thing on the table while carrying
 APPROACH_HEIGHT = 0.09  # above the grasp height before descending
 GRASP_DEPTH = 0.035  # a tall object is grasped this far below its top; a short one at its centre
+TRAVEL_PHASES = ("approach", "carry", "home")  # moving between places, away from any contact
 
 
 @dataclass
@@ -25,6 +26,9 @@ class ExpertCommand:
     rotvec: np.ndarray
     close: float  # 0 open .. 1 closed
     done: bool
+    # how far injected noise may push the arm now (0..1): 1 while travelling between places, fading
+    # to 0 on the way down to a grasp or placement, 0 while the fingers act or hold a lift
+    noise_scale: float = 0.0
 
 
 def _wrap_grasp_yaw(obj_yaw: float, symmetry: float) -> float:
@@ -110,9 +114,21 @@ class ScriptedExpert:
             self._advance(sim, dt)
         # smooth, small hand wobble (an Ornstein-Uhlenbeck process), zero while fingers act
         self._wobble += -0.3 * self._wobble + self.rng.normal(0.0, self.wobble_scale, 3)
-        moving = not self.done and self._plan[self._i][0] in ("approach", "carry", "home")
+        moving = not self.done and self._plan[self._i][0] in TRAVEL_PHASES
         offset = self._wobble if moving else np.zeros(3)
-        return ExpertCommand(self._pos + offset, np.array([0.0, 0.0, self._yaw]), self._close, self.done)
+        return ExpertCommand(self._pos + offset, np.array([0.0, 0.0, self._yaw]), self._close, self.done,
+                             self._noise_scale(sim))
+
+    def _noise_scale(self, sim) -> float:
+        if self.done:
+            return 0.0
+        phase, ctx = self._plan[self._i]
+        if phase in TRAVEL_PHASES:
+            return 1.0
+        if phase in ("descend", "lower"):  # the share of the way down still to go
+            bottom = self._grasp_z(sim, ctx["step"].obj) if phase == "descend" else self._place_z(sim, ctx["step"])
+            return float(np.clip((self._pos[2] - bottom) / APPROACH_HEIGHT, 0.0, 1.0))
+        return 0.0
 
     def _advance(self, sim, dt: float) -> None:
         phase, ctx = self._plan[self._i]

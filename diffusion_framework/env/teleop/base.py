@@ -29,6 +29,8 @@ class TeleopCommand:
     target_pose: np.ndarray | None  # (6,) absolute eef target, None = clutch engaged (hold)
     gripper_pwm: float
     events: frozenset[TeleopEvent] = field(default_factory=frozenset)
+    # (3,) m added to the executed position only; the recorded action stays target_pose (noise injection)
+    perturbation: np.ndarray | None = None
 
 
 class Teleop(ABC):
