@@ -14,6 +14,7 @@ from diffusion_framework.data.replay_buffer import ReplayBuffer
 from diffusion_framework.env import make_env, make_teleop
 from diffusion_framework.env.collection import collect, run_collect
 from diffusion_framework.env.teleop.base import TeleopCommand, TeleopEvent
+from diffusion_framework.sim.scene import SceneSpec
 from helpers_env import compose_collect
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -159,3 +160,17 @@ def test_a_signal_stops_collection_at_the_next_tick_not_where_it_lands():
             os.kill(os.getpid(), signal.SIGTERM)  # a second signal does not wait
             time.sleep(0.05)
     assert {s: signal.getsignal(s) for s in before} == before  # whatever they were (CI may ignore SIGINT)
+
+
+def test_scripted_demos_can_end_once_the_task_is_done_instead_of_back_home(tmp_path):
+    lengths, last_positions = {}, {}
+    for home in ("true", "false"):
+        cfg = compose_collect(overrides(tmp_path, "env.render=false", "n_episodes=1",
+                                        f"teleop.return_home={home}", f"dataset_path={tmp_path / home}.zarr"))
+        assert run_collect(cfg).saved == 1  # saved only on success: the task is done either way
+        with ReplayBuffer.open(cfg.dataset_path) as rb:
+            ep = rb.get_episode(0, keys=["robot_eef_pose"])
+        lengths[home], last_positions[home] = len(ep["robot_eef_pose"]), ep["robot_eef_pose"][-1, :3]
+    home = np.asarray(SceneSpec.home)
+    assert lengths["false"] < lengths["true"]
+    assert np.linalg.norm(last_positions["true"] - home) < 0.02 < np.linalg.norm(last_positions["false"] - home)

@@ -6,9 +6,9 @@ from helpers_train import CONF_DIR, compose_train
 
 def test_cpu_demo_preset_overrides_the_training_defaults():
     default, demo = compose_train([]), compose_train(["experiment=cpu_demo"])
-    assert default.training.num_epochs != demo.training.num_epochs == 10
+    assert default.training.num_epochs != demo.training.num_epochs == 12
     assert default.n_obs_steps == 2 and demo.n_obs_steps == 1
-    assert demo.training.checkpoint_every == 2 and demo.optimizer.lr == 1.0e-3
+    assert demo.training.checkpoint_every == 3 and demo.optimizer.lr == 1.0e-3
     assert demo.policy.relative_position and not default.policy.relative_position
     assert demo.encoder.crop_ratio == 1.0 != default.encoder.crop_ratio
     assert demo.policy.noise_scheduler.prediction_type == "sample" != default.policy.noise_scheduler.prediction_type

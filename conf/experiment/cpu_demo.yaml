@@ -1,6 +1,7 @@
 # @package _global_
 # The README's main job: a small ResNet18 / UNet policy that learns pick_place on a 2-core
-# CPU within minutes (32x32 cameras, set at collection time with task.image_size=[32,32]).
+# CPU within minutes (32x32 cameras, set at collection time with task.image_size=[32,32]; .ci/demo
+# collects its demonstrations with injected noise, teleop.noise_std_m=0.02).
 # The paper's sizes are the defaults of conf/train.yaml; drop this preset on a GPU.
 defaults:
   - override /encoder: resnet18
@@ -19,8 +20,8 @@ encoder:
 denoiser:
   down_dims: [64, 128, 256]
 training:
-  num_epochs: 10
-  checkpoint_every: 2
+  num_epochs: 12
+  checkpoint_every: 3
   lr_warmup_steps: 50
 optimizer:
   lr: 1.0e-3

@@ -112,7 +112,8 @@ def make_teleop(cfg_teleop, env: RobotEnv) -> Teleop:
             raise ValueError("teleop=scripted needs the simulation (env=sim): the expert reads true object poses")
         return ScriptedTeleop(env.world, env.robot.pwm, env.control_period, seed=int(teleop.get("seed", 0)),
                               noise_std_m=float(teleop.get("noise_std_m", 0.0)),
-                              noise_time_s=float(teleop.get("noise_time_s", 0.8)))
+                              noise_time_s=float(teleop.get("noise_time_s", 0.8)),
+                              return_home=bool(teleop.get("return_home", True)))
     if kind == "keyboard":
         from diffusion_framework.env.teleop.keyboard import KeyboardTeleop  # noqa: PLC0415
 

@@ -39,7 +39,7 @@ def _wrap_grasp_yaw(obj_yaw: float, symmetry: float) -> float:
 class ScriptedExpert:
     """Drives a `Simulation` through `task.steps`; call `act(sim, dt)` once per control tick."""
 
-    def __init__(self, task: Task, rng: np.random.Generator):
+    def __init__(self, task: Task, rng: np.random.Generator, return_home: bool = True):
         self.task = task
         self.rng = rng
         self.speed = rng.uniform(0.16, 0.26)  # m/s while travelling
@@ -47,7 +47,9 @@ class ScriptedExpert:
         self.yaw_rate = rng.uniform(1.2, 2.0)  # rad/s
         self.wobble_scale = rng.uniform(0.001, 0.003)
         self._wobble = np.zeros(3)
-        self._plan = [phase for step in task.steps for phase in self._step_phases(step)] + [("home", None)]
+        self._plan = [phase for step in task.steps for phase in self._step_phases(step)]
+        if return_home:  # else the demonstration ends with the arm raised above the last placement
+            self._plan.append(("home", None))
         self._i = 0
         self._timer = 0.0
         self._pos: np.ndarray | None = None

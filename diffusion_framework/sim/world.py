@@ -28,8 +28,8 @@ class SimWorld:
     def is_success(self) -> bool:
         return self.task.is_success(self.sim)
 
-    def expert(self, seed: int) -> ScriptedExpert:
-        return ScriptedExpert(self.task, np.random.default_rng([seed, 7]))
+    def expert(self, seed: int, return_home: bool = True) -> ScriptedExpert:
+        return ScriptedExpert(self.task, np.random.default_rng([seed, 7]), return_home=return_home)
 
     def close(self) -> None:
         self.sim.close()

@@ -45,15 +45,17 @@ class ScriptedTeleop(Teleop):
 
     The expert reads the true object poses from the simulation, like a person looking at the table.
     `noise_std_m` > 0 injects noise into the executed targets (`InjectedNoise`); the recorded
-    actions stay the expert's.
+    actions stay the expert's. `return_home=False` ends each demonstration once the task is done
+    and the arm has risen clear of it, as a person would press save, instead of after the way home.
     """
 
     def __init__(self, world: SimWorld, pwm: GripperPWM, control_period: float, seed: int = 0,
-                 noise_std_m: float = 0.0, noise_time_s: float = 0.8):
+                 noise_std_m: float = 0.0, noise_time_s: float = 0.8, return_home: bool = True):
         self.world = world
         self.pwm = pwm
         self.control_period = control_period
         self.noise_std_m, self.noise_time_s = float(noise_std_m), float(noise_time_s)
+        self.return_home = bool(return_home)
         self._seed = seed
         self._expert = None
         self._noise: InjectedNoise | None = None
@@ -62,7 +64,7 @@ class ScriptedTeleop(Teleop):
 
     def reset(self, seed: int | None = None) -> None:
         self._seed = self._seed + 1 if seed is None else seed
-        self._expert = self.world.expert(self._seed)
+        self._expert = self.world.expert(self._seed, return_home=self.return_home)
         self._noise = InjectedNoise(self.noise_std_m, self.noise_time_s, self.control_period,
                                     np.random.default_rng([self._seed, 1]))
         self._started = False
