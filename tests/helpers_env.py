@@ -6,6 +6,8 @@ import os
 import numpy as np
 from hydra import compose, initialize_config_dir
 
+from diffusion_framework.common.clock import SimClock
+from diffusion_framework.env import RobotEnv, TaskInfo
 from diffusion_framework.env.robots.base import GripperPWM, Robot, RobotState
 
 CONF_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "conf")
@@ -59,3 +61,20 @@ class FakeArm(Robot):
 
     def close(self) -> None:
         pass
+
+
+def make_fake_env(cameras=None, **kw):
+    """A RobotEnv over a FakeArm on hand-moved time; `cameras(time)` builds its cameras."""
+    t = ManualTime()
+    arm = FakeArm(t, **{k: kw.pop(k) for k in ("fail_on_command",) if k in kw})
+    cams = cameras(t) if cameras else {}
+    env = RobotEnv(arm, cams, SimClock(t.now, t.advance_to), task=TaskInfo("fake", 3, 5.0), **kw)
+    return env, arm, t
+
+
+def ramp(env, n, step=0.01):
+    """n actions moving +x by `step` each, timestamped on the next n control ticks."""
+    now = env.clock.now()
+    acts = np.tile(np.r_[env.robot_state().eef_pose, 1500.0], (n, 1))
+    acts[:, 0] += step * np.arange(1, n + 1)
+    return acts, now + env.control_period * np.arange(1, n + 1)

@@ -4,10 +4,10 @@ import pytest
 
 from diffusion_framework.common.clock import SimClock
 from diffusion_framework.data.replay_buffer import ReplayBuffer
-from diffusion_framework.env import RobotEnv, TaskInfo, make_env
+from diffusion_framework.env import make_env
 from diffusion_framework.env.cameras.base import Camera, Frame
 from diffusion_framework.env.safety import SafetyLimits, UnsafeActionError
-from helpers_env import FakeArm, ManualTime, compose_collect
+from helpers_env import ManualTime, compose_collect, make_fake_env, ramp
 
 
 class LaggingCamera(Camera):
@@ -25,22 +25,6 @@ class LaggingCamera(Camera):
 
     def stop(self):
         pass
-
-
-def make_fake_env(cameras=None, **kw):
-    t = ManualTime()
-    arm = FakeArm(t, **{k: kw.pop(k) for k in ("fail_on_command",) if k in kw})
-    cams = cameras(t) if cameras else {}
-    env = RobotEnv(arm, cams, SimClock(t.now, t.advance_to), task=TaskInfo("fake", 3, 5.0), **kw)
-    return env, arm, t
-
-
-def ramp(env, n, step=0.01):
-    """n actions moving +x by `step` each, timestamped on the next n control ticks."""
-    now = env.clock.now()
-    acts = np.tile(np.r_[env.robot_state().eef_pose, 1500.0], (n, 1))
-    acts[:, 0] += step * np.arange(1, n + 1)
-    return acts, now + env.control_period * np.arange(1, n + 1)
 
 
 def test_actions_run_at_their_timestamps():

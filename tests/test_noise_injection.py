@@ -7,8 +7,7 @@ from diffusion_framework.data.replay_buffer import ReplayBuffer
 from diffusion_framework.env.collection import run_collect
 from diffusion_framework.env.safety import SafetyLimits
 from diffusion_framework.env.teleop.scripted import InjectedNoise
-from helpers_env import compose_collect
-from test_env_exec import make_fake_env, ramp
+from helpers_env import compose_collect, make_fake_env, ramp
 
 
 def collect_two(tmp_path, name, *extra):

@@ -27,7 +27,7 @@ class ExpertCommand:
     close: float  # 0 open .. 1 closed
     done: bool
     # how far injected noise may push the arm now (0..1): 1 while travelling between places, fading
-    # to 0 on the way down to a grasp or placement, 0 while the fingers act or hold a lift
+    # to 0 on the way down to a grasp or placement, 0 while the fingers act, lift or retreat
     noise_scale: float = 0.0
 
 

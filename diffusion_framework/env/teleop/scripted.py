@@ -56,14 +56,10 @@ class ScriptedTeleop(Teleop):
         self.control_period = control_period
         self.noise_std_m, self.noise_time_s = float(noise_std_m), float(noise_time_s)
         self.return_home = bool(return_home)
-        self._seed = seed
-        self._expert = None
-        self._noise: InjectedNoise | None = None
-        self._started = False
-        self.reset(seed)
+        self.reset(seed)  # sets the episode's expert, noise and start flag
 
     def reset(self, seed: int | None = None) -> None:
-        self._seed = self._seed + 1 if seed is None else seed
+        self._seed = seed if seed is not None else self._seed + 1
         self._expert = self.world.expert(self._seed, return_home=self.return_home)
         self._noise = InjectedNoise(self.noise_std_m, self.noise_time_s, self.control_period,
                                     np.random.default_rng([self._seed, 1]))
