@@ -259,10 +259,10 @@ class RobotEnv:
         return counts.as_dict()
 
     def _send(self, action: np.ndarray, at_time: float, perturbation: np.ndarray | None = None) -> None:
-        target = clamp_target(action[:6], self._last_target, self.safety)
+        target = clamp_target(action[:6], self._last_target, self.safety)  # what is recorded
         pwm = clamp_pwm(action[6], self.robot.pwm.low, self.robot.pwm.high)
-        sent = target if perturbation is None else \
-            clamp_target(np.concatenate([target[:3] + perturbation, target[3:]]), self._last_sent, self.safety)
+        executed = target if perturbation is None else np.concatenate([target[:3] + perturbation, target[3:]])
+        sent = clamp_target(executed, self._last_sent, self.safety)  # the limits hold for what the robot gets
         self.robot.command(sent, pwm, at_time)
         self._last_target, self._last_sent, self._last_pwm = target, sent, pwm
         if self._recorder.active:  # the row is what get_obs()[-1] shows now, plus the command sent
