@@ -9,6 +9,7 @@ defaults:
   - task: pick_place
   - encoder: resnet18
   - denoiser: transformer
+  - optimizer: ${denoiser}     # each denoiser's own AdamW recipe (conf/optimizer/)
   - _self_
   - experiment: null           # after _self_, so a preset's values win over this file's
 
@@ -36,6 +37,7 @@ policy:
   n_obs_steps: ${n_obs_steps}
   n_action_steps: ${n_action_steps}
   rotation_6d: true              # learn poses with a 6-D rotation; false: raw rotation vectors
+  rotation_normalization: limits # identity: the 6-D rotation's components (in [-1, 1]) are not stretched
   relative_position: false       # true: learn the chunk's positions as offsets from the arm's current position
   inference_scheduler: ddim      # default sampler of predict_action; eval may change it
   num_inference_steps: 10
@@ -56,13 +58,6 @@ val_dataloader:
   batch_size: 64
   num_workers: 2
 
-optimizer:
-  lr: 1.0e-4
-  betas: [0.95, 0.999]
-  eps: 1.0e-8
-  weight_decay: 1.0e-6
-  fused: true                    # one fused AdamW kernel over all parameters (CPU and CUDA); false: per-tensor loop
-
 ema:
   update_after_step: 0
   inv_gamma: 1.0
@@ -73,15 +68,17 @@ ema:
 training:
   device: auto                   # auto: cuda if available, else cpu
   num_epochs: 600
+  max_steps: null                # a budget in gradient steps instead (the last epoch is cut short there)
   stop_after_epoch: null         # end this invocation early (time-boxed jobs); resume later
   lr_scheduler: cosine
-  lr_warmup_steps: 500
+  lr_warmup_steps: ${optimizer.lr_warmup_steps}
   grad_clip_norm: 1.0            # null: no clipping
   amp: false                     # bf16 autocast, CUDA only
   use_ema: true
   val_every: 1                   # epochs
   val_mse_batches: 1             # batches of val action MSE (predict_action vs. ground truth)
   checkpoint_every: 50           # epochs; checkpoints/epoch=0050.ckpt, plus latest.ckpt every epoch
+  checkpoint_steps: []           # also at these gradient steps: checkpoints/step<N>.ckpt (learning curves)
   resume: false                  # continue from <run dir>/checkpoints/latest.ckpt
   init_from: null                # checkpoint whose model + EMA weights start this run
   dataset_paths: null            # list of replay buffers; default: the task's (or tasks') dataset_path

@@ -27,3 +27,33 @@ def test_table1_presets_pick_their_architecture():
         for preset, (backbone, denoiser) in expected.items():
             cfg = compose(config_name="train", overrides=[f"+experiment/table1={preset}"])
             assert cfg.encoder.backbone == backbone and cfg.denoiser._target_.endswith(denoiser), preset
+
+
+def test_each_denoiser_brings_its_own_optimizer_recipe():
+    unet, transformer = compose_train(["denoiser=unet"]), compose_train(["denoiser=transformer"])
+    assert list(unet.optimizer.betas) == [0.95, 0.999] and list(transformer.optimizer.betas) == [0.9, 0.95]
+    assert transformer.optimizer.denoiser_weight_decay == 1.0e-3 > unet.optimizer.denoiser_weight_decay
+    assert transformer.training.lr_warmup_steps == 1000 > unet.training.lr_warmup_steps
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):  # a Table I job gets its denoiser's
+        job = compose(config_name="train", overrides=["+experiment/table1=res34_transformer"])
+    assert list(job.optimizer.betas) == [0.9, 0.95]
+    assert compose_train(["denoiser=transformer", "optimizer.lr=3e-4"]).optimizer.lr == 3e-4
+
+
+def test_parameter_groups_keep_biases_norms_and_position_embeddings_from_decay():
+    import hydra
+
+    from workspaces.train_diffusion_workspace import parameter_groups
+
+    cfg = compose_train(["denoiser=transformer", "denoiser.n_layers=1", "denoiser.width=32", "denoiser.n_heads=2",
+                         "task.image_size=[16,16]"])
+    model = hydra.utils.instantiate(cfg.policy)
+    encoder, decay, no_decay = parameter_groups(model, 1e-6, 1e-3)
+    names = {id(p): n for n, p in model.named_parameters()}
+    assert [g["weight_decay"] for g in (encoder, decay, no_decay)] == [1e-6, 1e-3, 0.0]
+    assert all(names[id(p)].startswith("encoder.") for p in encoder["params"])
+    assert all(p.ndim == 2 for p in decay["params"])
+    skipped = {names[id(p)] for p in no_decay["params"]}
+    assert {"denoiser.action_pos", "denoiser.cond_pos", "denoiser.norm.weight", "denoiser.head.bias"} <= skipped
+    total = sum(len(g["params"]) for g in (encoder, decay, no_decay))
+    assert total == len(list(model.parameters()))  # every parameter in exactly one group

@@ -8,7 +8,7 @@ from torchvision.models import resnet18
 
 from diffusion_framework.common.checkpoint import copy_checkpoint, load_checkpoint, save_checkpoint
 from diffusion_framework.model.ema import EMA
-from diffusion_framework.model.encoders import Crop, ObsEncoder
+from diffusion_framework.model.encoders import Crop, ObsEncoder, SpatialSoftmax
 from diffusion_framework.model.transformer import TransformerDenoiser
 from diffusion_framework.model.unet1d import ConditionalUnet1D
 
@@ -40,6 +40,37 @@ def test_encoder_shapes_and_groupnorm(backbone, feat):
     out = enc.eval()(obs_batch())
     assert out.shape == (2, 2, enc.out_dim)
     assert torch.equal(out[..., -10:], obs_batch()["state"])  # state concatenated as is
+
+
+def test_spatial_softmax_finds_the_bright_spot():
+    pool = SpatialSoftmax(in_channels=1, num_keypoints=1)
+    with torch.no_grad():
+        pool.keypoints.weight.fill_(1.0)
+        pool.keypoints.bias.zero_()
+        pool.log_temperature.fill_(-3.0)  # sharp
+    maps = torch.zeros(2, 1, 9, 9)
+    maps[0, 0, 2, 6] = 1.0  # row 2, column 6
+    maps[1, 0, 8, 0] = 1.0
+    xy = pool(maps)
+    assert xy.shape == (2, 2)
+    assert torch.allclose(xy, torch.tensor([[0.5, -0.5], [-1.0, 1.0]]), atol=0.01)  # (x, y) in [-1, 1]
+
+
+@pytest.mark.parametrize("backbone", ["resnet18", "fpn_resnet34"])
+def test_keypoint_encoder_on_small_images_keeps_a_map_with_extent(backbone):
+    enc = ObsEncoder(SHAPE_META, (32, 32), backbone=backbone, pool="spatial_softmax", num_keypoints=8,
+                     stem_maxpool=False, stages=3)
+    body = enc.backbones[0].body
+    assert len(body.stages) == 3 and not any(isinstance(m, nn.MaxPool2d) for m in body.stem)
+    assert body(torch.rand(1, 3, 32, 32))[-1].shape[-2:] == (4, 4)  # stride 8: 4x4, not 1x1 as at stride 32
+    if backbone == "resnet18":
+        assert enc.feature_dim == 16  # 8 keypoints x (x, y)
+    out = enc(obs_batch())
+    assert out.shape == (2, 2, enc.out_dim) and torch.isfinite(out).all()
+    with pytest.raises(ValueError, match="encoder.pool='max'"):
+        ObsEncoder(SHAPE_META, (32, 32), pool="max")
+    with pytest.raises(ValueError, match="encoder.stages=5"):
+        ObsEncoder(SHAPE_META, (32, 32), stages=5)
 
 
 def test_shared_encoder_has_one_backbone():

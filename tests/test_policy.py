@@ -97,6 +97,18 @@ def test_bad_arguments_are_clear_errors():
         make_policy(extra=["n_action_steps=8"])
 
 
+def test_rotation_6d_components_can_pass_unstretched():
+    stretched, _ = make_policy("unet")
+    kept, _ = make_policy("unet", ["policy.rotation_normalization=identity"])
+    for key in ("action", "state"):
+        a, b = stretched.normalizer[key], kept.normalizer[key]
+        assert torch.equal(b.scale[3:9], torch.ones(6)) and torch.equal(b.offset[3:9], torch.zeros(6))
+        assert not torch.allclose(a.scale[3:9], torch.ones(6))  # limits stretch the narrow rotation ranges
+        assert torch.equal(a.scale[:3], b.scale[:3]) and torch.equal(a.scale[9:], b.scale[9:])
+    with pytest.raises(InstantiationException, match="rotation_normalization='minmax'"):
+        make_policy("unet", ["policy.rotation_normalization=minmax"])
+
+
 def test_rotation_6d_can_be_turned_off():
     policy, _ = make_policy("unet", ["policy.rotation_6d=false"])
     assert policy.learning_action_dim == 7 and policy.encoder.low_dim == 7

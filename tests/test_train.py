@@ -83,6 +83,21 @@ def test_resume_is_exact(buffers, tmp_path):
     assert tail == read_log(tmp_path / "resumed")[-len(tail):]
 
 
+def test_a_budget_in_gradient_steps_ends_mid_epoch_with_snapshots(buffers, tmp_path):
+    base = [*tiny_overrides(buffers[:1]), *SHARED, "training.num_epochs=99"]
+    ws = run_workspace([*base, "training.max_steps=7", "training.checkpoint_steps=[3,5]"], tmp_path / "run")
+    per_epoch = len(ws.train_loader)
+    assert 7 % per_epoch != 0  # the budget ends inside an epoch, long before num_epochs
+    assert ws.global_step == 7 and ws.epoch == ws.num_epochs == -(-7 // per_epoch) < 99
+    assert ws.lr_scheduler.get_last_lr()[0] < 1e-6  # the cosine schedule spans the 7 steps, not 99 epochs
+    ckpts = sorted(os.listdir(tmp_path / "run" / "checkpoints"))
+    assert {"step3.ckpt", "step5.ckpt", f"epoch={ws.epoch:04d}.ckpt"} <= set(ckpts)
+    assert torch.load(ws.checkpoint_path("step5"), weights_only=False)["global_step"] == 5
+    again = run_workspace([*base, "training.max_steps=7", "training.checkpoint_steps=[3,5]", "training.resume=true"],
+                          tmp_path / "run")
+    assert again.global_step == 7  # a finished budget stays finished
+
+
 def test_init_from_multi_task_refits_normalizer(buffers, tmp_path):
     base = [*tiny_overrides(buffers[:1]), *SHARED, "training.num_epochs=1"]
     source = run_workspace(base, tmp_path / "source")

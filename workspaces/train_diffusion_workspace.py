@@ -62,6 +62,22 @@ def dataset_paths(cfg: DictConfig) -> list[str]:
     return paths
 
 
+def parameter_groups(model: DiffusionPolicy, weight_decay: float, denoiser_weight_decay: float) -> list[dict]:
+    """AdamW groups as Diffusion Policy forms them: the encoder decays by `weight_decay`, the denoiser's
+    weight matrices by `denoiser_weight_decay`; its biases, norms and position embeddings never decay."""
+    encoder, decay, no_decay = [], [], []
+    for name, param in model.named_parameters():
+        if not name.startswith("denoiser."):
+            encoder.append(param)
+        elif param.ndim < 2 or name.endswith("_pos"):
+            no_decay.append(param)
+        else:
+            decay.append(param)
+    return [{"params": encoder, "weight_decay": float(weight_decay)},
+            {"params": decay, "weight_decay": float(denoiser_weight_decay)},
+            {"params": no_decay, "weight_decay": 0.0}]
+
+
 class TrainDiffusionWorkspace(BaseWorkspace):
     """`run()` trains `cfg.policy` on the task's replay buffer(s) and writes checkpoints."""
 
@@ -71,10 +87,10 @@ class TrainDiffusionWorkspace(BaseWorkspace):
         self.device = resolve_device(cfg.training.device)
         self.model: DiffusionPolicy = hydra.utils.instantiate(cfg.policy).to(self.device)
         self.ema = EMA(self.model, **cfg.ema) if cfg.training.use_ema else None
-        self.optimizer = torch.optim.AdamW(self.model.parameters(), lr=cfg.optimizer.lr,
-                                           betas=tuple(cfg.optimizer.betas), eps=cfg.optimizer.eps,
-                                           weight_decay=cfg.optimizer.weight_decay,
-                                           fused=bool(cfg.optimizer.get("fused", True)))
+        self.optimizer = torch.optim.AdamW(
+            parameter_groups(self.model, cfg.optimizer.weight_decay, cfg.optimizer.denoiser_weight_decay),
+            lr=cfg.optimizer.lr, betas=tuple(cfg.optimizer.betas), eps=cfg.optimizer.eps,
+            fused=bool(cfg.optimizer.fused))
         self.loader_generator = torch.Generator()
         self.lr_scheduler = None  # needs the number of batches per epoch; built in run()
         self.amp = bool(cfg.training.amp) and self.device.type == "cuda"
@@ -194,7 +210,7 @@ class TrainDiffusionWorkspace(BaseWorkspace):
         self.train_loader, self.val_loader = self._loaders(self.train_set, self.val_set)
         self.lr_scheduler = get_scheduler(
             cfg.training.lr_scheduler, self.optimizer, num_warmup_steps=cfg.training.lr_warmup_steps,
-            num_training_steps=cfg.training.num_epochs * len(self.train_loader),
+            num_training_steps=self.total_steps,
         )
         self._register_state()
         latest = self.checkpoint_path("latest")
@@ -214,15 +230,26 @@ class TrainDiffusionWorkspace(BaseWorkspace):
             self.ema.model.normalizer.load_state_dict(self.model.normalizer.state_dict())
             self.ema.model.to(self.device)
 
+    @property
+    def total_steps(self) -> int:
+        """The run's budget in gradient steps: training.max_steps, else num_epochs whole epochs."""
+        max_steps = self.cfg.training.get("max_steps")
+        return int(max_steps) if max_steps else int(self.cfg.training.num_epochs) * len(self.train_loader)
+
+    @property
+    def num_epochs(self) -> int:
+        """Epochs the budget spans (the last one cut short where max_steps ends inside it)."""
+        return math.ceil(self.total_steps / len(self.train_loader))
+
     def run(self) -> None:
-        """Train until training.num_epochs (or training.stop_after_epoch), checkpointing each epoch."""
+        """Train for the budget (or until training.stop_after_epoch), checkpointing each epoch."""
         cfg = self.cfg
         self.setup()
         name = cfg.logging.name or run_name(self.output_dir)
         logger = RunLogger(self.output_dir, mode=cfg.logging.mode, project=cfg.logging.project, name=name,
                            config=OmegaConf.to_container(cfg, resolve=True), run_id=self.wandb_run_id)
         self.wandb_run_id = logger.run_id
-        last_epoch = min(cfg.training.num_epochs, cfg.training.stop_after_epoch or math.inf)
+        last_epoch = min(self.num_epochs, cfg.training.stop_after_epoch or math.inf)
         try:
             for epoch in range(self.epoch, last_epoch):
                 self._run_epoch(epoch, logger)
@@ -235,12 +262,17 @@ class TrainDiffusionWorkspace(BaseWorkspace):
         self.loader_generator.manual_seed(cfg.seed * 1_000_003 + epoch)
         self.model.train()
         losses = []
-        bar = tqdm(self.train_loader, desc=f"epoch {epoch + 1}/{cfg.training.num_epochs}", leave=False)
+        snapshots = {int(s) for s in cfg.training.get("checkpoint_steps") or ()}
+        bar = tqdm(self.train_loader, desc=f"epoch {epoch + 1}/{self.num_epochs}", leave=False)
         for batch in bar:
             loss = self.train_step(batch)
             losses.append(loss)
             logger.log({"train_loss": loss, "lr": self.lr_scheduler.get_last_lr()[0]}, step=self.global_step)
             bar.set_postfix(loss=f"{loss:.4f}")
+            if self.global_step in snapshots:
+                self.save_checkpoint(self.checkpoint_path(f"step{self.global_step}"))
+            if self.global_step >= self.total_steps:
+                break
         self.epoch = epoch + 1
         metrics = {"epoch": self.epoch, "train_loss_epoch": float(np.mean(losses))}
         if self.val_loader is not None and self.epoch % cfg.training.val_every == 0:
@@ -248,6 +280,6 @@ class TrainDiffusionWorkspace(BaseWorkspace):
         logger.log(metrics, step=self.global_step)
         log.info("epoch %d: %s", self.epoch, {k: round(v, 5) for k, v in metrics.items()})
         paths = [self.checkpoint_path("latest")]
-        if self.epoch % cfg.training.checkpoint_every == 0 or self.epoch == cfg.training.num_epochs:
+        if self.epoch % cfg.training.checkpoint_every == 0 or self.epoch == self.num_epochs:
             paths.insert(0, self.checkpoint_path(str(self.epoch)))
         self.save_checkpoint(paths)

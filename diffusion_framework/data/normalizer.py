@@ -45,6 +45,11 @@ class KeyNormalizer(nn.Module):
         out = (t - self.offset.to(t)) / self.scale.to(t)
         return out.numpy() if was_np else out
 
+    def pass_through(self, dims: slice) -> None:
+        """Leave the dimensions `dims` as they are (scale 1, offset 0), e.g. components already in [-1, 1]."""
+        self.scale[dims] = 1.0
+        self.offset[dims] = 0.0
+
     def stats(self) -> dict[str, np.ndarray]:
         return {k: getattr(self, f"input_{k}").cpu().numpy() for k in ("min", "max", "mean", "std")}
 

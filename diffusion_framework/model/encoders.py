@@ -3,6 +3,11 @@
 Backbones (`resnet18`, `resnet34`, `fpn_resnet34`) use GroupNorm instead of BatchNorm, because
 batch statistics and an EMA copy of the weights do not mix. Images get a random crop while the
 module is in training mode and a centre crop in evaluation mode.
+
+A trunk's last map is pooled by averaging (`pool="avg"`) or into keypoints (`pool="spatial_softmax"`:
+the expected image coordinates of learned feature maps, as robomimic's and LeRobot's encoders do),
+which keeps where things are. Small images need less downsampling for the map to have any extent:
+`stem_maxpool=False` halves the stride of the trunk, `stages=3` ends it one stage early.
 """
 from __future__ import annotations
 
@@ -17,6 +22,7 @@ from torchvision.ops import FeaturePyramidNetwork
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 BACKBONES = ("resnet18", "resnet34", "fpn_resnet34")
+POOLS = ("avg", "spatial_softmax")
 
 
 def group_norm(num_channels: int) -> nn.GroupNorm:
@@ -54,19 +60,21 @@ def load_imagenet_weights(model: nn.Module, path: str) -> None:
 
 
 class ResNetBackbone(nn.Module):
-    """ResNet18/34 trunk with GroupNorm; returns the C2..C5 feature maps."""
+    """ResNet18/34 trunk with GroupNorm; returns the feature maps of its stages (C2..C5)."""
 
-    def __init__(self, depth: int, pretrained_path: str | None = None):
+    def __init__(self, depth: int, pretrained_path: str | None = None, stem_maxpool: bool = True, stages: int = 4):
         super().__init__()
         builders = {18: resnet18, 34: resnet34}
         if depth not in builders:
             raise ValueError(f"ResNet depth must be 18 or 34, got {depth}")
+        if not 1 <= stages <= 4:
+            raise ValueError(f"encoder.stages={stages}; expected 1..4 (ResNet stages kept)")
         net = builders[depth](weights=None, norm_layer=group_norm)
         if pretrained_path:
             load_imagenet_weights(net, pretrained_path)
-        self.stem = nn.Sequential(net.conv1, net.bn1, net.relu, net.maxpool)
-        self.stages = nn.ModuleList([net.layer1, net.layer2, net.layer3, net.layer4])
-        self.channels = [64, 128, 256, 512]
+        self.stem = nn.Sequential(net.conv1, net.bn1, net.relu, *([net.maxpool] if stem_maxpool else []))
+        self.stages = nn.ModuleList([net.layer1, net.layer2, net.layer3, net.layer4][:stages])
+        self.channels = [64, 128, 256, 512][:stages]
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
         x = self.stem(x)
@@ -77,43 +85,79 @@ class ResNetBackbone(nn.Module):
         return maps
 
 
-class ResNetEncoder(nn.Module):
-    """ResNet trunk, global average pool of C5 -> (N, 512)."""
+class SpatialSoftmax(nn.Module):
+    """(N, C, H, W) -> (N, 2K): a 1x1 conv makes K maps; each map's softmax over the image gives the
+    expected (x, y) of its keypoint in [-1, 1]. The softmax temperature is learned."""
 
-    def __init__(self, depth: int, pretrained_path: str | None = None):
+    def __init__(self, in_channels: int, num_keypoints: int = 32):
         super().__init__()
-        self.body = ResNetBackbone(depth, pretrained_path)
-        self.out_dim = self.body.channels[-1]
+        self.keypoints = nn.Conv2d(in_channels, num_keypoints, kernel_size=1)
+        self.log_temperature = nn.Parameter(torch.zeros(()))
+        self.out_dim = 2 * num_keypoints
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.body(x)[-1].mean(dim=(-2, -1))
+        h, w = x.shape[-2:]
+        logits = self.keypoints(x).flatten(2) / self.log_temperature.exp()  # (N, K, H*W)
+        weights = torch.softmax(logits, dim=-1)
+        ys, xs = torch.meshgrid(torch.linspace(-1, 1, h, device=x.device, dtype=x.dtype),
+                                torch.linspace(-1, 1, w, device=x.device, dtype=x.dtype), indexing="ij")
+        grid = torch.stack([xs.reshape(-1), ys.reshape(-1)], dim=-1)  # (H*W, 2)
+        return (weights @ grid).flatten(1)
+
+
+def make_pool(kind: str, channels: int, num_keypoints: int) -> nn.Module:
+    """A feature map -> vector pooling: global average or spatial-softmax keypoints."""
+    if kind == "avg":
+        pool = nn.Sequential(nn.AdaptiveAvgPool2d(1), nn.Flatten())
+        pool.out_dim = channels
+        return pool
+    if kind == "spatial_softmax":
+        return SpatialSoftmax(channels, num_keypoints)
+    raise ValueError(f"encoder.pool={kind!r}; expected one of {POOLS}")
+
+
+class ResNetEncoder(nn.Module):
+    """ResNet trunk, its last map pooled (average or keypoints) -> (N, out_dim)."""
+
+    def __init__(self, depth: int, pretrained_path: str | None = None, pool: str = "avg", num_keypoints: int = 32,
+                 stem_maxpool: bool = True, stages: int = 4):
+        super().__init__()
+        self.body = ResNetBackbone(depth, pretrained_path, stem_maxpool, stages)
+        self.pool = make_pool(pool, self.body.channels[-1], num_keypoints)
+        self.out_dim = self.pool.out_dim
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.pool(self.body(x)[-1])
 
 
 class FPNResNetEncoder(nn.Module):
-    """ResNet34 trunk whose C2..C5 feed a Feature Pyramid Network; the pooled levels are fused."""
+    """ResNet34 trunk whose C2..C5 feed a Feature Pyramid Network; each level is pooled (average, or
+    keypoints, which keep the spatial layout of every level) and the pooled levels are fused."""
 
-    def __init__(self, pretrained_path: str | None = None, fpn_channels: int = 128, out_dim: int = 512):
+    def __init__(self, pretrained_path: str | None = None, fpn_channels: int = 128, out_dim: int = 512,
+                 pool: str = "avg", num_keypoints: int = 32, stem_maxpool: bool = True, stages: int = 4):
         super().__init__()
-        self.body = ResNetBackbone(34, pretrained_path)
+        self.body = ResNetBackbone(34, pretrained_path, stem_maxpool, stages)
         self.fpn = FeaturePyramidNetwork(self.body.channels, fpn_channels, norm_layer=group_norm)
-        self.fuse = nn.Sequential(nn.Linear(4 * fpn_channels, out_dim), nn.Mish())
+        self.pools = nn.ModuleList(make_pool(pool, fpn_channels, num_keypoints) for _ in self.body.channels)
+        self.fuse = nn.Sequential(nn.Linear(sum(p.out_dim for p in self.pools), out_dim), nn.Mish())
         self.out_dim = out_dim
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         maps = self.body(x)
         levels = self.fpn({str(i): m for i, m in enumerate(maps)})
-        pooled = [level.mean(dim=(-2, -1)) for level in levels.values()]
+        pooled = [pool(level) for pool, level in zip(self.pools, levels.values())]
         return self.fuse(torch.cat(pooled, dim=-1))
 
 
-def build_backbone(name: str, pretrained_path: str | None = None, fpn_channels: int = 128) -> nn.Module:
-    """Image encoder by name: one of BACKBONES."""
+def build_backbone(name: str, pretrained_path: str | None = None, fpn_channels: int = 128, **trunk) -> nn.Module:
+    """Image encoder by name: one of BACKBONES; `trunk`: pool, num_keypoints, stem_maxpool, stages."""
     if name == "resnet18":
-        return ResNetEncoder(18, pretrained_path)
+        return ResNetEncoder(18, pretrained_path, **trunk)
     if name == "resnet34":
-        return ResNetEncoder(34, pretrained_path)
+        return ResNetEncoder(34, pretrained_path, **trunk)
     if name == "fpn_resnet34":
-        return FPNResNetEncoder(pretrained_path, fpn_channels)
+        return FPNResNetEncoder(pretrained_path, fpn_channels, **trunk)
     raise ValueError(f"encoder.backbone={name!r}; expected one of {BACKBONES}")
 
 
@@ -155,6 +199,10 @@ class ObsEncoder(nn.Module):
         imagenet_norm: bool = True,
         fpn_channels: int = 128,
         feature_dim: int | None = None,
+        pool: str = "avg",
+        num_keypoints: int = 32,
+        stem_maxpool: bool = True,
+        stages: int = 4,
     ):
         super().__init__()
         obs_meta = shape_meta["obs"]
@@ -171,7 +219,9 @@ class ObsEncoder(nn.Module):
         self.share_rgb_model = share_rgb_model
         n_models = 1 if share_rgb_model else len(self.rgb_keys)
         self.backbones = nn.ModuleList(
-            build_backbone(backbone, pretrained_path, fpn_channels) for _ in range(n_models)
+            build_backbone(backbone, pretrained_path, fpn_channels, pool=pool, num_keypoints=num_keypoints,
+                           stem_maxpool=stem_maxpool, stages=stages)
+            for _ in range(n_models)
         )
         width = self.backbones[0].out_dim
         # optional per-camera projection: fewer, learned image features next to the low-dim state

@@ -4,7 +4,9 @@ Inputs and outputs are RAW (unnormalised, rotation-vector form). Internally, pos
 a 6-D continuous rotation representation (`rotation_6d=True`) and everything is normalised by the
 `LinearNormalizer` stored in this module's state dict. With `relative_position=True` the chunk's
 positions are learned as offsets from the end-effector position of the last observation step, so
-a chunk always starts where the arm is, whatever the images suggest.
+a chunk always starts where the arm is, whatever the images suggest. The 6-D rotation's components
+lie in [-1, 1] already; `rotation_normalization="identity"` keeps them so instead of stretching
+their (often tiny) ranges to [-1, 1], as Diffusion Policy does.
 """
 from __future__ import annotations
 
@@ -23,6 +25,7 @@ from diffusion_framework.model.encoders import ObsEncoder
 
 POSE_KEY = "robot_eef_pose"
 SCHEDULERS = {"ddpm": DDPMScheduler, "ddim": DDIMScheduler}
+ROTATION_6D_DIMS = slice(3, 9)  # of the 10-D learning pose: xyz, 6-D rotation, PWM
 
 
 def pose_pwm_to_learning(x: torch.Tensor) -> torch.Tensor:
@@ -52,8 +55,11 @@ class DiffusionPolicy(nn.Module):
         inference_scheduler: str = "ddim",
         num_inference_steps: int = 10,
         relative_position: bool = False,
+        rotation_normalization: str = "limits",
     ):
         super().__init__()
+        if rotation_normalization not in ("limits", "identity"):
+            raise ValueError(f"policy.rotation_normalization={rotation_normalization!r}; expected 'limits' or 'identity'")
         if n_obs_steps - 1 + n_action_steps > horizon:
             raise ValueError(
                 f"n_obs_steps - 1 + n_action_steps = {n_obs_steps - 1 + n_action_steps} exceeds "
@@ -61,6 +67,7 @@ class DiffusionPolicy(nn.Module):
             )
         self.horizon, self.n_obs_steps, self.n_action_steps = horizon, n_obs_steps, n_action_steps
         self.rotation_6d = rotation_6d
+        self.rotation_normalization = rotation_normalization
         self.action_dim = int(shape_meta["action"]["shape"][0])
         obs_meta = {k: dict(v) for k, v in shape_meta["obs"].items()}
         self.low_dim_keys = [k for k, m in obs_meta.items() if m["type"] == "low_dim"]
@@ -134,6 +141,10 @@ class DiffusionPolicy(nn.Module):
                              f"{self.pose_obs_key!r} (W, n_obs_steps, dim); got action {tuple(tensors['action'].shape)}")
         learning = {k: self._to_learning(k, v.reshape(-1, v.shape[-1])) for k, v in tensors.items()}
         self.normalizer.fit(learning, mode=mode)
+        if self.rotation_normalization == "identity":
+            for key in learning:
+                if key in self.rotated_keys or (key == "action" and self.rotation_6d):
+                    self.normalizer[key].pass_through(ROTATION_6D_DIMS)
         self.normalizer.to(self.device)
 
     def _prepare_obs(self, obs: Mapping) -> dict[str, torch.Tensor]:

@@ -1,0 +1,120 @@
+"""Learning curves: train on a fixed buffer, roll out at step budgets, print true success as JSON lines.
+
+    python bench/learning.py --buffer data/demo_pick_place_4cases_noise0.02.zarr \
+        --budgets 500,1000,2000 --seeds 0,1 --trials 5 [--eval-case-seed 1] -- experiment=cpu_demo ...
+
+For every training seed, one run of max(budgets) gradient steps (the LR schedule spans that run)
+is snapshotted at each budget; each snapshot's EMA policy is rolled out on every case for
+`--trials` trials with trial seeds that no checkpoint sweep uses (`--trial-seed`, default 10_000+),
+and success is the task's predicate, not a ballot. `--eval-case-seed` draws the cases' layouts
+from another seed than the training data's, so the number is a score on layouts never seen.
+The overrides after `--` are train.py's. One line per (seed, budget) and a summary per budget with
+a Wilson 95% interval over all trials of all seeds.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import tempfile
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from hydra import compose, initialize_config_dir  # noqa: E402
+from omegaconf import OmegaConf, open_dict  # noqa: E402
+
+from diffusion_framework.env.factory import make_env  # noqa: E402
+from diffusion_framework.eval.rollout import RolloutConfig, run_rollout  # noqa: E402
+from diffusion_framework.eval.vpr import wilson_interval  # noqa: E402
+from diffusion_framework.policy.loading import load_policy  # noqa: E402
+from workspaces.train_diffusion_workspace import TrainDiffusionWorkspace  # noqa: E402
+
+CONF_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "conf")
+
+
+def compose_config(name: str, overrides: list[str]):
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        return compose(config_name=name, overrides=overrides)
+
+
+def train(overrides: list[str], buffer: str, seed: int, budgets: list[int], out_dir: str) -> dict[int, str]:
+    """One run of max(budgets) steps; -> {budget: checkpoint path}."""
+    cfg = compose_config("train", [*overrides, f"training.dataset_paths=[{buffer}]", f"seed={seed}",
+                                   "logging.mode=disabled", f"training.max_steps={max(budgets)}",
+                                   f"training.checkpoint_steps=[{','.join(map(str, budgets))}]"])
+    ws = TrainDiffusionWorkspace(cfg, output_dir=out_dir)
+    ws.run()
+    return {b: ws.checkpoint_path(f"step{b}") for b in budgets}
+
+
+def success_per_case(ckpt: str, cases: list[int], trials: int, trial_seed: int, case_seed: int | None,
+                     time_limit_s: float | None, env_overrides: list[str]) -> dict[int, int]:
+    policy, train_cfg = load_policy(ckpt)
+    task_cfg = OmegaConf.to_container(train_cfg.task, resolve=True)
+    if case_seed is not None:
+        task_cfg["sim"]["case_seed"] = int(case_seed)
+    env_cfg = OmegaConf.merge(compose_config("eval_real", ["run_dir=none", *env_overrides]).env,
+                              {"n_obs_steps": int(train_cfg.n_obs_steps)})
+    wins = {}
+    with make_env(env_cfg, task_cfg) as env:
+        rollout = RolloutConfig(time_limit_s=float(time_limit_s or env.task.time_limit_s))
+        for case in cases:
+            wins[case] = sum(bool(run_rollout(env, policy, task_cfg["shape_meta"], case, rollout,
+                                              seed=trial_seed + 1000 * case + k).success) for k in range(trials))
+    return wins
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--buffer", required=True)
+    parser.add_argument("--budgets", default="500,1000,2000", help="gradient steps, comma-separated")
+    parser.add_argument("--seeds", default="0,1", help="training seeds")
+    parser.add_argument("--cases", default=None, help="default: every case of the task")
+    parser.add_argument("--trials", type=int, default=5, help="per case and snapshot")
+    parser.add_argument("--trial-seed", type=int, default=10_000)
+    parser.add_argument("--eval-case-seed", type=int, default=None, help="layouts from this case seed")
+    parser.add_argument("--time-limit-s", type=float, default=15.0)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--out", default=None, help="keep the runs here (default: a temporary dir)")
+    parser.add_argument("--env", action="append", default=[], help="eval env override, e.g. env.control_hz=10")
+    parser.add_argument("overrides", nargs="*", help="train.py overrides (after --)")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    os.environ.setdefault("MUJOCO_GL", "osmesa")
+    budgets = sorted(int(b) for b in args.budgets.split(","))
+    seeds = [int(s) for s in args.seeds.split(",")]
+    totals = {b: [0, 0] for b in budgets}
+    with tempfile.TemporaryDirectory() as tmp:
+        root = args.out or tmp
+        for seed in seeds:
+            start = time.perf_counter()
+            ckpts = train(args.overrides, args.buffer, seed, budgets, os.path.join(root, f"seed{seed}"))
+            train_s = time.perf_counter() - start
+            for budget, ckpt in ckpts.items():
+                n_cases = int(load_policy(ckpt)[1].task.sim.n_cases)
+                cases = [int(c) for c in args.cases.split(",")] if args.cases else list(range(n_cases))
+                start = time.perf_counter()
+                wins = success_per_case(ckpt, cases, args.trials, args.trial_seed, args.eval_case_seed,
+                                        args.time_limit_s, args.env)
+                n, k = len(cases) * args.trials, sum(wins.values())
+                totals[budget][0] += k
+                totals[budget][1] += n
+                print(json.dumps({"bench": "learning", "seed": seed, "steps": budget, "successes": k, "trials": n,
+                                  "success_rate": round(k / n, 3), "per_case": wins,
+                                  "eval_case_seed": args.eval_case_seed, "train_s": round(train_s, 1),
+                                  "eval_s": round(time.perf_counter() - start, 1), "overrides": args.overrides}),
+                      flush=True)
+    for budget, (k, n) in totals.items():
+        low, high = wilson_interval(k, n)
+        print(json.dumps({"bench": "learning_curve", "steps": budget, "successes": k, "trials": n,
+                          "success_rate": round(k / n, 3), "wilson95": [round(low, 3), round(high, 3)],
+                          "seeds": seeds, "eval_case_seed": args.eval_case_seed}), flush=True)
+
+
+if __name__ == "__main__":
+    main()
