@@ -2,7 +2,8 @@
 #   python eval_real.py env=sim run_dir=outputs/train/pick_place/resnet18-transformer/<time>
 #   python eval_real.py run_dir=<run> 'checkpoints=[<run>/checkpoints/epoch=0300.ckpt]' n_trials=10
 #   python eval_real.py env=real ballot=terminal run_dir=<run> 'evaluators=[ann,bob,cy,dee]'
-# Re-running the same command resumes after the last complete trial.
+#   python eval_real.py env=sim run_dir=<run> heldout_trials=5 case_seed=1   # + held-out trials, other layouts
+# Re-running the same command resumes after the last complete trial (held-out ones too).
 defaults:
   - env: sim
   - ballot: sim
@@ -15,6 +16,8 @@ cases: null                # default: every case of the task, e.g. [0, 3]
 n_trials: 5                # per case (the paper: 5)
 evaluators: [evaluator_1, evaluator_2, evaluator_3, evaluator_4]   # the paper: four
 seed: 0                    # trial seeds derive from (seed, checkpoint, case, trial)
+heldout_trials: 0          # per case: the chosen checkpoint again, on seeds no sweep trial used; 0: off
+case_seed: null            # sim: draw the cases (layouts) from this seed, not training's task.sim.case_seed
 
 policy:
   use_ema: true

@@ -10,10 +10,14 @@ from helpers_eval import eval_overrides, shared_tiny_run
 from helpers_train import IMAGE_SIZE
 from hydra import compose, initialize_config_dir
 
+from omegaconf import OmegaConf
+
 from diffusion_framework.eval import report
 from diffusion_framework.eval.ballot import SimBallot, TrialForVote
+from diffusion_framework.eval.evaluate import eval_task, evaluate_heldout, heldout_trials_of
 from diffusion_framework.eval.report import CheckpointInfo, choose_best, write_report
-from diffusion_framework.eval.sweep import RolloutResult, find_checkpoints, plan, run_sweep, trial_seed
+from diffusion_framework.eval.sweep import (HELDOUT_SEED_OFFSET, RolloutResult, find_checkpoints, plan,
+                                             run_heldout, run_sweep, trial_seed)
 from diffusion_framework.eval.votes import VoteStore
 from diffusion_framework.eval.vpr import Rate, TrialOutcome, vpr_table
 
@@ -60,13 +64,16 @@ def test_trial_seeds_are_stable_and_distinct():
 
 
 def _outcomes(spec):
-    """{ckpt: [(case, positives, n)]} -> complete trials with four votes each."""
+    """{ckpt: [(case, positives, n)]} -> complete trials with four votes each (no verdict: hardware).
+
+    With (case, positives, successes, n): the predicate says success in the first `successes` trials.
+    """
     out = []
     for ckpt, cases in spec.items():
-        for case, k, n in cases:
+        for case, k, *s, n in cases:
             for t in range(n):
                 votes = {e: t < k or e != "dee" for e in PANEL}
-                out.append(TrialOutcome(ckpt, case, t, votes))
+                out.append(TrialOutcome(ckpt, case, t, votes, success=t < s[0] if s else None))
     return out
 
 
@@ -103,10 +110,41 @@ def test_report_files(tmp_path):
     assert saved == json.loads(json.dumps(summary, default=str))
     assert saved["best"]["checkpoint"] == "epoch=0100" and saved["best"]["positives"] == 8
     assert saved["overall"]["n"] == 20 and saved["task"] == "pick_place"
+    # Hardware (no predicate): no true success anywhere, the success columns are empty.
+    assert "true success" not in md and "Held-out" not in md and "best_heldout" not in saved
+    assert {(r["success"], r["success_ci_low"], r["success_ci_high"]) for r in rows} == {("", "", "")}
+    assert saved["best"]["true_success"] is None and saved["overall_true_success"] is None
+    assert all(c["true_success"] is None for c in saved["checkpoints"])
     # A later report (more checkpoints evaluated) moves best.ckpt atomically.
     table2 = vpr_table(_outcomes({"epoch=0050": [(0, 5, 5), (1, 5, 5)], "epoch=0100": [(0, 5, 5), (1, 3, 5)]}))
     write_report(eval_dir, table2, ckpts, info)
     assert open(best).read() == "50"
+
+
+def test_report_gives_true_success_beside_the_vpr(tmp_path):
+    ckpts = _ckpts(tmp_path, [50, 100])
+    # (case, VPR positives, predicate successes, n): dee votes down trials the predicate passed.
+    table = vpr_table(_outcomes({"epoch=0050": [(0, 4, 5, 5), (1, 0, 1, 5)],
+                                 "epoch=0100": [(0, 5, 5, 5), (1, 3, 3, 5)]}))
+    eval_dir = str(tmp_path / "eval")
+    summary = write_report(eval_dir, table, ckpts, {"task": "pick_place", "n_trials": 5})
+    md = open(os.path.join(eval_dir, "report.md")).read()
+    assert "| case 0 | case 1 | all cases | true success (sim) |\n|---|---|---|---|---|---|" in md
+    assert "| **4/10 = 0.40 [0.17, 0.69]** | 6/10 = 0.60 [0.31, 0.83] |" in md
+    assert "All checkpoints together: 12/20 = 0.60 [0.39, 0.78]; true success (sim): 14/20 = 0.70" in md
+    assert "n=10; true success (sim) 0.80 [0.49, 0.94]); epoch=0100 has the highest VPR" in md
+    rows = list(csv.DictReader(open(os.path.join(eval_dir, "vpr.csv"))))
+    assert [(r["case"], r["positives"], r["success"]) for r in rows[:3]] == [("0", "4", "1.0"), ("1", "0", "0.2"),
+                                                                            ("all", "4", "0.6")]
+    assert float(rows[1]["success_ci_low"]) == pytest.approx(0.0362, abs=5e-4)
+    assert float(rows[1]["success_ci_high"]) == pytest.approx(0.6245, abs=5e-4)
+    by_name = {c["checkpoint"]: c for c in summary["checkpoints"]}
+    assert by_name["epoch=0050"]["vpr"] == 0.4 and by_name["epoch=0050"]["true_success"]["success"] == 0.6
+    assert summary["best"]["checkpoint"] == "epoch=0100" and summary["best"]["true_success"]["positives"] == 8
+    assert summary["overall_true_success"] == Rate(14, 20).as_dict("success")
+    # The best is chosen by VPR even where the predicate would rank the checkpoints the other way.
+    flipped = vpr_table(_outcomes({"epoch=0050": [(0, 3, 5, 5)], "epoch=0100": [(0, 4, 4, 5)]}))
+    assert choose_best(flipped, ckpts)["checkpoint"] == "epoch=0100"
 
 
 def test_table1_gathers_runs(tmp_path, capsys):
@@ -159,6 +197,110 @@ def test_sweep_protocol_with_an_injected_runner(tmp_path):
                            ballot.vote(e, TrialForVote(c.key, c.seed % 3 != 0))) for c in calls for e in PANEL)
         assert store.counted_votes() == expected
         assert table.overall == Rate(sum(o.positive for o in store.outcomes()), 12)
+        verdicts = {(c.key.checkpoint, c.key.case, c.key.trial): c.seed % 3 != 0 for c in calls}
+        assert {(o.checkpoint, o.case, o.trial): o.success for o in store.outcomes()} == verdicts
+        assert table.success_overall == Rate(sum(verdicts.values()), 12) != table.overall   # the ballot erred
+
+
+class _DeeErrsOnCase1Trial0:
+    """A ballot that votes the predicate's verdict, except dee, who flips it on case 1 trial 0."""
+
+    def vote(self, evaluator, trial):
+        flipped = evaluator == "dee" and (trial.key.case, trial.key.trial) == (1, 0)
+        return bool(trial.success) != flipped
+
+
+def _heldout_runner(calls, crash_at=None):
+    """epoch=0001 succeeds in trial 0 only, epoch=0002 always, held-out trials always; the
+    `crash_at`-th held-out trial dies mid-rollout (the process is killed)."""
+    def runner(spec):
+        calls.append(spec)
+        heldout = spec.key.checkpoint.endswith("@heldout")
+        if heldout and crash_at is not None and sum(c.key.checkpoint.endswith("@heldout") for c in calls) == crash_at:
+            raise KeyboardInterrupt("killed")
+        return RolloutResult(success=heldout or spec.checkpoint.epoch == 2 or spec.key.trial == 0)
+    return runner
+
+
+def test_heldout_trials_reevaluate_the_chosen_checkpoint_on_new_seeds_and_resume(tmp_path):
+    ckpts = _ckpts(tmp_path, [1, 2])
+    eval_dir = str(tmp_path / "eval")
+    db, protocol = os.path.join(eval_dir, "votes.sqlite"), {"seed": 5, "heldout_trials": 3}
+    ballot, calls = _DeeErrsOnCase1Trial0(), []
+    sweep = {"ballot": ballot, "eval_dir": eval_dir, "progress": False}
+    with VoteStore(db, PANEL, protocol) as store:
+        table = run_sweep(ckpts, [0, 1], 2, store=store, run_trial=_heldout_runner(calls), seed=5, **sweep)
+        with pytest.raises(KeyboardInterrupt):   # killed during the second held-out trial
+            evaluate_heldout(table, ckpts, [0, 1], 2, 3, seed=5, store=store,
+                             run_trial=_heldout_runner(calls, crash_at=2), **sweep)
+    sweep_calls, killed = calls[:8], calls[8:]
+    assert [c.key.checkpoint for c in killed] == ["epoch=0002@heldout"] * 2
+    calls.clear()
+    with VoteStore(db, PANEL, protocol) as store:        # the same command again: resumes
+        again = run_sweep(ckpts, [0, 1], 2, store=store, run_trial=_heldout_runner(calls), seed=5, **sweep)
+        heldout = evaluate_heldout(again, ckpts, [0, 1], 2, 3, seed=5, store=store,
+                                   run_trial=_heldout_runner(calls), **sweep)
+        assert again == table and len(calls) == 5        # only the held-out trials not complete yet
+        assert (calls[0].key, calls[0].attempt) == (killed[1].key, 2)
+        assert calls[0].record_dir.endswith(os.path.join("epoch=0002@heldout", "case_01", "trial_00", "attempt_2"))
+        heldout_calls = killed[:1] + calls
+        assert {(c.checkpoint.path, c.checkpoint.epoch) for c in heldout_calls} == {(ckpts[1].path, 2)}
+        assert sorted((c.key.case, c.key.trial) for c in heldout_calls) == [(k, t) for k in (0, 1) for t in range(3)]
+        # Seeds no sweep trial used, derived from another sweep seed.
+        assert not {c.seed for c in heldout_calls} & {c.seed for c in sweep_calls}
+        assert all(c.seed == trial_seed(5 + HELDOUT_SEED_OFFSET, c.key.checkpoint, c.key.case, c.key.trial)
+                   for c in heldout_calls)
+        # A finished evaluation reruns nothing.
+        calls.clear()
+        assert evaluate_heldout(again, ckpts, [0, 1], 2, 3, seed=5, store=store,
+                                run_trial=_heldout_runner(calls), **sweep) == heldout and calls == []
+        with pytest.raises(ValueError, match="reuse the sweep's trial seeds"):
+            run_heldout(ckpts[1], [0, 1], 3, sweep_seeds=[heldout_calls[0].seed], store=store,
+                        run_trial=_heldout_runner(calls), seed=5, **sweep)
+    assert evaluate_heldout(table, ckpts, [0, 1], 2, 0, seed=5, store=None, run_trial=None, **sweep) is None
+
+    # The sweep: epoch=0001 VPR 1/4 (true 2/4), epoch=0002 3/4 (true 4/4); held-out 5/6 (true 6/6),
+    # better than the chosen one's sweep figure, and still never a candidate for best.
+    assert heldout.checkpoints == ["epoch=0002@heldout"] and table.checkpoints == ["epoch=0001", "epoch=0002"]
+    assert (heldout.vpr("epoch=0002@heldout"), heldout.success("epoch=0002@heldout")) == (Rate(5, 6), Rate(6, 6))
+    summary = write_report(eval_dir, table, ckpts, {"task": "pick_place", "n_trials": 2}, heldout=heldout)
+    assert summary["best"]["checkpoint"] == "epoch=0002" and summary["best"]["positives"] == 3
+    assert [c["checkpoint"] for c in summary["checkpoints"]] == ["epoch=0001", "epoch=0002"]
+    h = summary["best_heldout"]
+    assert (h["checkpoint"], h["chosen"], h["positives"], h["n"]) == ("epoch=0002@heldout", "epoch=0002", 5, 6)
+    assert h["true_success"] == Rate(6, 6).as_dict("success")
+    assert (h["sweep"]["positives"], h["sweep"]["n"], h["sweep"]["true_success"]["positives"]) == (3, 4, 4)
+    assert [(c["case"], c["positives"], c["n"], c["true_success"]["positives"], c["sweep"]["positives"],
+             c["sweep"]["true_success"]["positives"]) for c in h["per_case"]] == [(0, 3, 3, 3, 2, 2),
+                                                                                  (1, 2, 3, 3, 1, 2)]
+    assert json.load(open(os.path.join(eval_dir, "summary.json")))["best_heldout"] == h
+    md = open(os.path.join(eval_dir, "report.md")).read()
+    sweep_part, section = md.split("## Held-out re-evaluation of the chosen checkpoint")
+    assert "@heldout" not in sweep_part and "**Best checkpoint: epoch=0002**" in sweep_part
+    assert "biased upwards by the choice" in section and "6 new trials" in section
+    assert ("| cases | VPR, sweep trials (chosen on) | true success (sim), sweep trials | VPR, held-out trials | "
+            "true success (sim), held-out trials |") in section
+    f = report._fmt
+    assert f"| case 1 | {f(Rate(1, 2))} | {f(Rate(2, 2))} | {f(Rate(2, 3))} | {f(Rate(3, 3))} |" in section
+    assert f"| all cases | {f(Rate(3, 4))} | {f(Rate(4, 4))} | {f(Rate(5, 6))} | {f(Rate(6, 6))} |" in section
+    with pytest.raises(ValueError, match=r"expected exactly \['epoch=0001@heldout'\]"):
+        write_report(eval_dir, vpr_table(_outcomes({"epoch=0001": [(0, 5, 5, 5)], "epoch=0002": [(0, 1, 1, 5)]})),
+                     ckpts, {}, heldout=heldout)
+
+
+def test_case_seed_draws_other_layouts_and_is_refused_without_a_sim():
+    task = OmegaConf.create({"name": "pick_place", "sim": {"task": "pick_place", "case_seed": 0}})
+    moved, layouts = eval_task(task, 1)
+    assert moved.sim.case_seed == 1 and task.sim.case_seed == 0 and moved.sim.task == "pick_place"
+    assert layouts == {"case_seed": 1, "training_case_seed": 0}
+    assert eval_task(task, None) == (task, None)
+    with pytest.raises(ValueError, match="case_seed=1: task 'real_cups' has no sim config"):
+        eval_task(OmegaConf.create({"name": "real_cups"}), 1)
+    with pytest.raises(ValueError, match="case_seed must be null"):
+        eval_task(task, "one")
+    assert heldout_trials_of(OmegaConf.create({"heldout_trials": 4})) == 4
+    with pytest.raises(ValueError, match="heldout_trials must be 0"):
+        heldout_trials_of(OmegaConf.create({"heldout_trials": -1}))
 
 
 # ---- a tiny sweep over two real checkpoints on the simulation -----------------------------------
@@ -172,12 +314,29 @@ def _compose_eval(overrides):
         return compose(config_name="eval_real", overrides=overrides)
 
 
-def test_tiny_sweep_on_sim_writes_report_tables_plot_and_best(tiny_run, tmp_path):
-    from diffusion_framework.data.replay_buffer import ReplayBuffer
-    from diffusion_framework.eval.evaluate import evaluate
+def _same_layout(a, b):
+    return a.keys() == b.keys() and all(np.allclose(a[k][0], b[k][0]) and a[k][1] == b[k][1] for k in a)
 
+
+def test_tiny_sweep_on_sim_writes_report_tables_plot_and_best(tiny_run, tmp_path, monkeypatch):
+    """... with one held-out trial per case for the chosen checkpoint, on layouts of case_seed 1."""
+    from diffusion_framework.data.replay_buffer import ReplayBuffer
+    from diffusion_framework.env import factory
+    from diffusion_framework.eval.evaluate import evaluate
+    from diffusion_framework.sim.tasks import make_task
+
+    built = []
+
+    def spy_make_env(*args, **kwargs):
+        env = real_make_env(*args, **kwargs)
+        built.append(env.world.task)
+        return env
+
+    real_make_env = factory.make_env
+    monkeypatch.setattr(factory, "make_env", spy_make_env)
     eval_dir = str(tmp_path / "eval")
-    cfg = _compose_eval(eval_overrides(tiny_run, eval_dir, **{"rollout.latency_s": 0.05}))
+    cfg = _compose_eval(eval_overrides(tiny_run, eval_dir, **{"rollout.latency_s": 0.05, "heldout_trials": 1,
+                                                             "case_seed": 1}))
     summary = evaluate(cfg)
     names = ["epoch=0001", "epoch=0002"]
     assert [c["checkpoint"] for c in summary["checkpoints"]] == names
@@ -192,6 +351,21 @@ def test_tiny_sweep_on_sim_writes_report_tables_plot_and_best(tiny_run, tmp_path
     assert all(f"| {n} |" in md for n in names) and f"Best checkpoint: {best['checkpoint']}" in md
     rows = list(csv.DictReader(open(os.path.join(eval_dir, "vpr.csv"))))
     assert [(r["checkpoint"], r["case"]) for r in rows] == [(n, c) for n in names for c in ("0", "1", "all")]
+    assert all(r["success"] != "" for r in rows) and summary["overall_true_success"]["n"] == 8
+
+    # The chosen checkpoint again on one held-out trial per case, reported apart from the sweep.
+    heldout = summary["best_heldout"]
+    assert heldout["checkpoint"] == best["checkpoint"] + "@heldout" and heldout["n"] == 2
+    assert heldout["sweep"]["n"] == 4 and [c["case"] for c in heldout["per_case"]] == [0, 1]
+    assert heldout["true_success"]["n"] == 2 and "## Held-out re-evaluation of the chosen checkpoint" in md
+    assert os.path.isdir(os.path.join(eval_dir, "trials", heldout["checkpoint"], "case_01", "trial_00", "attempt_1"))
+    # The layouts are case_seed 1's, not training's case_seed 0's.
+    assert summary["layouts"] == {"case_seed": 1, "training_case_seed": 0}
+    assert "- layouts: case_seed 1 (training used 0)" in md
+    [task] = built
+    assert task.case_seed == 1
+    assert _same_layout(task.case_layout(0), make_task("pick_place", case_seed=1).case_layout(0))
+    assert not _same_layout(task.case_layout(0), make_task("pick_place", case_seed=0).case_layout(0))
 
     # Every trial is recorded: videos at the control rate, the chunks with their due times, the counts.
     trial = os.path.join(eval_dir, "trials", "epoch=0001", "case_01", "trial_00", "attempt_1")
@@ -207,16 +381,16 @@ def test_tiny_sweep_on_sim_writes_report_tables_plot_and_best(tiny_run, tmp_path
         frames = [f.to_ndarray(format="rgb24") for f in video.decode(video=0)]
     assert len(frames) == info["executed"] and frames[0].shape == (IMAGE_SIZE, IMAGE_SIZE, 3)
     with ReplayBuffer.open(os.path.join(eval_dir, "rollouts.zarr")) as rb:
-        assert rb.n_episodes == 8
+        assert rb.n_episodes == 10                          # 8 sweep trials + 2 held-out ones
         meta = rb.episode_meta(info["episode"])
         assert (meta["case"], meta["trial"], meta["operator"]) == (1, 0, "policy:epoch=0001")
         assert len(rb.get_episode(info["episode"], keys=["action"])["action"]) == info["executed"]
 
     # Running the same command again resumes: nothing is re-run, the results are the same.
     again = evaluate(cfg)
-    assert again["checkpoints"] == summary["checkpoints"]
+    assert again["checkpoints"] == summary["checkpoints"] and again["best_heldout"] == summary["best_heldout"]
     with ReplayBuffer.open(os.path.join(eval_dir, "rollouts.zarr")) as rb:
-        assert rb.n_episodes == 8
+        assert rb.n_episodes == 10
     # A different protocol in the same eval dir is refused instead of mixing results.
     with pytest.raises(ValueError, match="different protocol"):
         evaluate(_compose_eval(eval_overrides(tiny_run, eval_dir, **{"policy.num_inference_steps": 3})))

@@ -62,6 +62,29 @@ def test_vpr_table_per_case_checkpoint_overall():
     assert vpr_table([]).overall is None
 
 
+def test_true_success_comes_from_the_predicate_beside_the_vpr():
+    yes, split = {"a": True, "b": True}, {"a": True, "b": False}
+    # e10 case 0: the predicate says success 5 times, b errs once -> VPR 4/5, true success 5/5.
+    outcomes = [TrialOutcome("e10", 0, t, split if t == 0 else yes, success=True) for t in range(5)]
+    # e10 case 1: one success by the predicate that b voted down -> VPR 0/5, true success 1/5.
+    outcomes += [TrialOutcome("e10", 1, t, split, success=t == 0) for t in range(5)]
+    outcomes += [TrialOutcome("e20", 0, t, yes) for t in range(5)]                          # hardware: unknown
+    outcomes += [TrialOutcome("e30", 0, 0, yes, success=True), TrialOutcome("e30", 0, 1, yes, success=None)]
+    table = vpr_table(outcomes)
+    assert (table.vpr("e10", 0), table.success("e10", 0)) == (Rate(4, 5), Rate(5, 5))
+    assert (table.vpr("e10", 1), table.success("e10", 1)) == (Rate(0, 5), Rate(1, 5))
+    assert (table.vpr("e10"), table.success("e10")) == (Rate(4, 10), Rate(6, 10))
+    # A group with any unknown verdict has no success rate; its VPR is unaffected.
+    assert table.success_per_case == {("e10", 0): Rate(5, 5), ("e10", 1): Rate(1, 5)}
+    assert table.success_per_checkpoint == {"e10": Rate(6, 10)}
+    assert table.vpr("e20") == Rate(5, 5) and table.success("e20") is None and table.success("e30", 0) is None
+    assert table.success_overall is None and table.overall == Rate(11, 17)
+    assert vpr_table(outcomes[:10]).success_overall == Rate(6, 10)
+    assert vpr_table([]).success_overall is None and vpr_table([]).success_per_checkpoint == {}
+    assert Rate(6, 10).as_dict("success") == {"success": 0.6, **{k: v for k, v in Rate(6, 10).as_dict().items()
+                                                               if k != "vpr"}}
+
+
 def _trial(i, success=True):
     return TrialForVote(TrialKey("epoch=0050", i % 3, i), success=success)
 

@@ -1,6 +1,8 @@
 """Evaluate a training run: sweep its checkpoints through a RobotEnv, vote, write the report.
 
 ``evaluate(cfg)`` is what ``eval_real.py`` calls with the composed ``conf/eval_real.yaml``.
+Optionally the chosen checkpoint is evaluated again on held-out trials (``heldout_trials``),
+and the sim's layouts are drawn from another seed than training's (``case_seed``).
 """
 from __future__ import annotations
 
@@ -11,10 +13,13 @@ from typing import Any, Callable, Mapping
 from omegaconf import DictConfig, OmegaConf
 
 from diffusion_framework.eval.ballot import make_ballot
-from diffusion_framework.eval.report import CheckpointInfo, architecture_label, markdown_table, write_report
+from diffusion_framework.eval.report import (CheckpointInfo, architecture_label, choose_best, heldout_markdown,
+                                              markdown_table, write_report)
 from diffusion_framework.eval.rollout import RolloutConfig, StopKey, run_rollout
-from diffusion_framework.eval.sweep import RolloutResult, TrialSpec, find_checkpoints, run_sweep
+from diffusion_framework.eval.sweep import (RolloutResult, TrialSpec, find_checkpoints, planned_seeds, run_heldout,
+                                             run_sweep)
 from diffusion_framework.eval.votes import FILENAME, VoteStore
+from diffusion_framework.eval.vpr import VPRTable
 
 log = logging.getLogger(__name__)
 DENOISER_NAMES = {"ConditionalUnet1D": "unet", "TransformerDenoiser": "transformer"}
@@ -49,6 +54,49 @@ def count_demos(train_cfg: Mapping[str, Any]) -> int | None:
         with ReplayBuffer.open(path, mode="r") as rb:
             total += len(select_episodes(rb.episode_metas(), filters))
     return total
+
+
+def eval_task(task_cfg: DictConfig, case_seed: int | None) -> tuple[DictConfig, dict[str, Any] | None]:
+    """The task config to evaluate on: with ``case_seed`` set, its cases (layouts) drawn from that seed.
+
+    Also returns, when set, ``{"case_seed", "training_case_seed"}`` for the protocol and the report.
+    """
+    if case_seed is None:
+        return task_cfg, None
+    if isinstance(case_seed, bool) or not isinstance(case_seed, int):
+        raise ValueError(f"case_seed must be null (the training layouts) or an integer seed, got {case_seed!r}")
+    if task_cfg.get("sim") is None:
+        raise ValueError(f"case_seed={case_seed}: task {task_cfg.get('name')!r} has no sim config, so there are "
+                         "no layouts to draw (on hardware the cases are arranged by hand); set case_seed=null")
+    layouts = {"case_seed": case_seed, "training_case_seed": task_cfg.sim.get("case_seed")}
+    return OmegaConf.merge(task_cfg, {"sim": {"case_seed": case_seed}}), layouts
+
+
+def heldout_trials_of(cfg: DictConfig) -> int:
+    """``heldout_trials`` checked: 0 (off) or trials per case."""
+    value = cfg.heldout_trials
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise ValueError(f"heldout_trials must be 0 (off) or a positive number of trials per case, got {value!r}")
+    return value
+
+
+def optional_protocol(heldout_trials: int, layouts: Mapping[str, Any] | None) -> dict[str, Any]:
+    """Protocol entries of the optional features, present only when used (older eval dirs still resume)."""
+    extra: dict[str, Any] = {"heldout_trials": heldout_trials} if heldout_trials else {}
+    if layouts:
+        extra["case_seed"] = layouts["case_seed"]
+    return extra
+
+
+def evaluate_heldout(table: VPRTable, checkpoints: list[CheckpointInfo], cases: list[int], n_trials: int,
+                     heldout_trials: int, *, seed: int, **sweep: Any) -> VPRTable | None:
+    """The held-out trials of the checkpoint the sweep chose by VPR; None when off or nothing was chosen."""
+    best = choose_best(table, checkpoints) if heldout_trials else None
+    if best is None:
+        return None
+    chosen = next(c for c in checkpoints if c.name == best["checkpoint"])
+    used = planned_seeds(checkpoints, cases, n_trials, seed).values()
+    return run_heldout(chosen, cases, heldout_trials, sweep_seeds=used, seed=seed, **sweep)
 
 
 class PolicyTrialRunner:
@@ -99,7 +147,9 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
 
     checkpoints = find_checkpoints(cfg.run_dir, _plain(cfg.checkpoints))
     eval_dir = cfg.eval_dir or os.path.join(str(cfg.run_dir), "eval")
+    heldout_trials = heldout_trials_of(cfg)
     train_cfg = OmegaConf.create(load_checkpoint(checkpoints[0].path)["cfg"])
+    task_cfg, layouts = eval_task(train_cfg.task, cfg.case_seed)
     env_cfg = OmegaConf.merge(cfg.env, {"n_obs_steps": int(train_cfg.n_obs_steps)})
     evaluators = [str(e) for e in cfg.evaluators]
     pcfg = cfg.policy
@@ -110,7 +160,10 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
         return policy, policy_cfg
 
     episodes_path = os.path.join(eval_dir, "rollouts.zarr") if cfg.rollout.record_video else None
-    with make_env(env_cfg, train_cfg.task, replay_buffer_path=episodes_path) as env:
+    with make_env(env_cfg, task_cfg, replay_buffer_path=episodes_path) as env:
+        if layouts and env.world is None:
+            raise ValueError(f"case_seed={layouts['case_seed']}: only the simulation (env=sim) draws layouts; "
+                             "on hardware set case_seed=null")
         task = env.task
         cases = [int(c) for c in _plain(cfg.cases)] if cfg.cases is not None else list(range(task.n_cases))
         bad = [c for c in cases if not 0 <= int(c) < task.n_cases]
@@ -121,21 +174,29 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
             latency_s=float(cfg.rollout.latency_s), episodes_path=episodes_path)
         protocol = {"seed": int(cfg.seed), "ballot": _plain(cfg.ballot), "policy": _plain(pcfg),
                     "time_limit_s": rollout.time_limit_s, "latency_s": rollout.latency_s,
-                    "env": _plain(env_cfg)}
+                    "env": _plain(env_cfg), **optional_protocol(heldout_trials, layouts)}
         runner = PolicyTrialRunner(env, load, rollout, _plain(train_cfg.task.shape_meta), stop_key=cfg.stop_key,
                                    ready=_hardware_ready if env.world is None else None)
         ballot = make_ballot(_plain(cfg.ballot), evaluators)
         log.info("evaluating %d checkpoints x %d cases x %d trials into %s",
                  len(checkpoints), len(cases), cfg.n_trials, eval_dir)
         with VoteStore(os.path.join(eval_dir, FILENAME), evaluators, protocol) as store:
-            table = run_sweep(checkpoints, cases, int(cfg.n_trials), store=store, ballot=ballot, run_trial=runner,
-                              eval_dir=eval_dir, seed=int(cfg.seed), progress=bool(cfg.progress))
+            sweep = {"store": store, "ballot": ballot, "run_trial": runner, "eval_dir": eval_dir,
+                     "progress": bool(cfg.progress)}
+            table = run_sweep(checkpoints, cases, int(cfg.n_trials), seed=int(cfg.seed), **sweep)
+            heldout = evaluate_heldout(table, checkpoints, cases, int(cfg.n_trials), heldout_trials,
+                                       seed=int(cfg.seed), **sweep)
     info = {"run_dir": str(cfg.run_dir), **run_description(_plain(train_cfg)), "evaluators": evaluators,
             "ballot": str(cfg.ballot.kind), "n_trials": int(cfg.n_trials), "cases": cases,
             "policy": f"{'EMA' if pcfg.use_ema else 'raw'} weights, {pcfg.scheduler} {pcfg.num_inference_steps} steps",
-            "time_limit_s": rollout.time_limit_s}
-    summary = write_report(eval_dir, table, checkpoints, info)
+            "time_limit_s": rollout.time_limit_s,
+            **({"heldout_trials": heldout_trials} if heldout_trials else {}),
+            **({"layouts": layouts} if layouts else {})}
+    summary = write_report(eval_dir, table, checkpoints, info, heldout=heldout)
     best = summary["best"]
     log.info("VPR per checkpoint and case:\n%s\nbest: %s\nreport: %s", markdown_table(table, checkpoints),
              best["note"] if best else "none (no complete trial)", os.path.join(eval_dir, "report.md"))
+    if heldout is not None:
+        log.info("%s on the sweep trials it was chosen on (biased upwards by the choice) and on held-out trials:\n%s",
+                 best["checkpoint"], heldout_markdown(table, heldout, best["checkpoint"]))
     return summary

@@ -1,7 +1,9 @@
 """Results a person can use: VPR tables, the VPR-vs-epoch plot, the best checkpoint, Table I.
 
 Per evaluation (eval dir): ``report.md``, ``vpr.csv``, ``vpr_vs_epoch.png``, ``best.ckpt``
-(a link to, or copy of, the best checkpoint) and ``summary.json``.
+(a link to, or copy of, the best checkpoint) and ``summary.json``. In simulation every VPR
+has the predicate's success rate ("true success") beside it; with held-out trials the
+chosen checkpoint's re-evaluation is reported apart from the sweep.
 Across runs: ``python -m diffusion_framework.eval.report outputs/`` gathers every
 ``summary.json`` below a folder into the paper's Table I layout (task x architecture,
 best-checkpoint VPR, demo count) and writes ``table1.md`` / ``table1.csv`` there.
@@ -21,6 +23,8 @@ from typing import Any, Mapping, Sequence
 from diffusion_framework.eval.vpr import Rate, VPRTable, wilson_interval
 
 SUMMARY_KIND = "vpr_eval_summary"
+TRUE_SUCCESS = "true success (sim)"
+HELDOUT_SUFFIX = "@heldout"
 
 
 def small_sample_note(n_per_case: int | None) -> str:
@@ -45,6 +49,16 @@ class CheckpointInfo:
     epoch: int | None
 
 
+def heldout_name(chosen: str) -> str:
+    """The name the chosen checkpoint's held-out trials are stored by: '<name>@heldout'."""
+    return chosen + HELDOUT_SUFFIX
+
+
+def heldout_checkpoint(chosen: CheckpointInfo) -> CheckpointInfo:
+    """The chosen checkpoint under its held-out name (same file and epoch)."""
+    return CheckpointInfo(name=heldout_name(chosen.name), path=chosen.path, epoch=chosen.epoch)
+
+
 def architecture_label(encoder: str | None, denoiser: str | None) -> str:
     """'Res18/UNet' style label of Table I; unknown names are shown as they are."""
     enc = ENCODER_LABELS.get(str(encoder), str(encoder))
@@ -57,6 +71,23 @@ def _fmt(rate: Rate | None) -> str:
         return "-"
     lo, hi = rate.interval
     return f"{rate.positives}/{rate.n} = {rate.value:.2f} [{lo:.2f}, {hi:.2f}]"
+
+
+def _success_dict(rate: Rate | None) -> dict | None:
+    return rate.as_dict("success") if rate is not None else None
+
+
+def _figures(table: VPRTable, checkpoint: str, case: int | None = None) -> dict[str, Any]:
+    """The VPR dict of a checkpoint (or one of its cases) with the predicate's rate as ``true_success``."""
+    return {**table.vpr(checkpoint, case).as_dict(), "true_success": _success_dict(table.success(checkpoint, case))}
+
+
+def _success_columns(rate: Rate | None) -> dict[str, Any]:
+    """vpr.csv's success columns; empty where a verdict is unknown (hardware)."""
+    if rate is None:
+        return {"success": "", "success_ci_low": "", "success_ci_high": ""}
+    lo, hi = rate.interval
+    return {"success": rate.value, "success_ci_low": lo, "success_ci_high": hi}
 
 
 def _order_key(ckpt: CheckpointInfo, index: int) -> tuple:
@@ -83,7 +114,7 @@ def choose_best(table: VPRTable, checkpoints: Sequence[CheckpointInfo]) -> dict[
     else:
         note = f"{best.name} has the highest VPR ({top:.2f})"
     return {"checkpoint": best.name, "path": best.path, "epoch": best.epoch,
-            **table.per_checkpoint[best.name].as_dict(), "tied_with": tied,
+            **_figures(table, best.name), "tied_with": tied,
             "tie_broken_by_later_epoch": bool(tied), "note": note}
 
 
@@ -114,31 +145,81 @@ def _csv_rows(table: VPRTable, checkpoints: Sequence[CheckpointInfo]) -> list[di
         if ckpt.name not in table.per_checkpoint:
             continue
         for case in table.cases:
-            rate = table.per_case.get((ckpt.name, case))
+            rate = table.vpr(ckpt.name, case)
             if rate is not None:
-                rows.append({"checkpoint": ckpt.name, "epoch": ckpt.epoch, "case": case, **rate.as_dict()})
+                rows.append({"checkpoint": ckpt.name, "epoch": ckpt.epoch, "case": case, **rate.as_dict(),
+                             **_success_columns(table.success(ckpt.name, case))})
         rows.append({"checkpoint": ckpt.name, "epoch": ckpt.epoch, "case": "all",
-                     **table.per_checkpoint[ckpt.name].as_dict()})
+                     **table.vpr(ckpt.name).as_dict(), **_success_columns(table.success(ckpt.name))})
     return rows
 
 
 def markdown_table(table: VPRTable, checkpoints: Sequence[CheckpointInfo]) -> str:
-    """Checkpoint rows x case columns, each cell 'k/n = vpr [lo, hi]', plus the checkpoint's overall."""
+    """Checkpoint rows x case columns, each cell 'k/n = vpr [lo, hi]', plus the checkpoint's overall
+    and, where the predicate's verdicts are known (sim), its true success rate as a last column."""
     cases = table.cases
+    with_success = bool(table.success_per_checkpoint)
     head = "| checkpoint | epoch | " + " | ".join(f"case {c}" for c in cases) + " | all cases |"
-    lines = [head, "|" + "---|" * (len(cases) + 3)]
+    lines = [head + (f" {TRUE_SUCCESS} |" if with_success else ""), "|" + "---|" * (len(cases) + 3 + with_success)]
     for ckpt in checkpoints:
         if ckpt.name not in table.per_checkpoint:
             continue
-        cells = [_fmt(table.per_case.get((ckpt.name, c))) for c in cases]
+        cells = [_fmt(table.vpr(ckpt.name, c)) for c in cases]
         epoch = "-" if ckpt.epoch is None else str(ckpt.epoch)
-        lines.append(f"| {ckpt.name} | {epoch} | " + " | ".join(cells) + f" | **{_fmt(table.per_checkpoint[ckpt.name])}** |")
+        success = f" {_fmt(table.success(ckpt.name))} |" if with_success else ""
+        lines.append(f"| {ckpt.name} | {epoch} | " + " | ".join(cells) + f" | **{_fmt(table.vpr(ckpt.name))}** |"
+                     + success)
     return "\n".join(lines)
+
+
+def heldout_markdown(table: VPRTable, heldout: VPRTable, chosen: str) -> str:
+    """Case rows x the chosen checkpoint's figures: VPR and true success on the sweep trials it was
+    chosen on, then on its held-out trials; true-success columns only where the verdicts are known."""
+    name = heldout_name(chosen)
+    columns = [("VPR, sweep trials (chosen on)", table.vpr, chosen),
+               (f"{TRUE_SUCCESS}, sweep trials", table.success, chosen),
+               ("VPR, held-out trials", heldout.vpr, name),
+               (f"{TRUE_SUCCESS}, held-out trials", heldout.success, name)]
+    columns = [(head, rate, n) for head, rate, n in columns if rate(n) is not None]
+    lines = ["| cases | " + " | ".join(head for head, _, _ in columns) + " |", "|" + "---|" * (len(columns) + 1)]
+    for label, case in [(f"case {c}", c) for c in heldout.cases] + [("all cases", None)]:
+        lines.append(f"| {label} | " + " | ".join(_fmt(rate(n, case)) for _, rate, n in columns) + " |")
+    return "\n".join(lines)
+
+
+def heldout_section(table: VPRTable, heldout: VPRTable, chosen: str) -> list[str]:
+    """report.md's section on the chosen checkpoint's held-out re-evaluation."""
+    n = heldout.vpr(heldout_name(chosen)).n
+    return ["## Held-out re-evaluation of the chosen checkpoint", "",
+            f"{chosen} was chosen for the highest VPR on the sweep's trials, so its figures on those trials are "
+            "biased upwards by the choice (the best of several noisy estimates tends to be an overestimate). "
+            f"It was evaluated again on {n} new trials over the same cases, with seeds no sweep trial used; "
+            "those figures are not biased by the choice.", "", heldout_markdown(table, heldout, chosen), ""]
+
+
+def heldout_summary(table: VPRTable, heldout: VPRTable, chosen: str) -> dict[str, Any]:
+    """summary.json's ``best_heldout``: the held-out figures, each with the sweep's figures as ``sweep``."""
+    name = heldout_name(chosen)
+    return {"checkpoint": name, "chosen": chosen, **_figures(heldout, name), "sweep": _figures(table, chosen),
+            "per_case": [{"case": case, **_figures(heldout, name, case), "sweep": _figures(table, chosen, case)}
+                         for case in heldout.cases]}
+
+
+def _check_heldout(heldout: VPRTable, best: Mapping[str, Any] | None) -> str:
+    """The chosen checkpoint's name, after checking the held-out results are of it."""
+    if best is None:
+        raise ValueError(f"held-out results of {heldout.checkpoints} given, but the sweep chose no checkpoint")
+    expected = heldout_name(best["checkpoint"])
+    if heldout.checkpoints != [expected]:
+        raise ValueError(f"held-out results are of {heldout.checkpoints}, expected exactly [{expected!r}] "
+                         "(the checkpoint the sweep chose)")
+    return best["checkpoint"]
 
 
 def plot_vpr(path: str, table: VPRTable, checkpoints: Sequence[CheckpointInfo], best: str | None,
              title: str) -> None:
-    """VPR per checkpoint against epoch with Wilson 95% bars; the best one highlighted."""
+    """VPR per checkpoint against epoch with Wilson 95% bars, the best one highlighted; beside it (sim)
+    the predicate's success rate."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -152,6 +233,9 @@ def plot_vpr(path: str, table: VPRTable, checkpoints: Sequence[CheckpointInfo], 
     err = [[max(0.0, r.value - r.interval[0]) for r in rates], [max(0.0, r.interval[1] - r.value) for r in rates]]
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
     ax.errorbar(xs, ys, yerr=err, fmt="o-", capsize=4, label="VPR (Wilson 95%)")
+    known = [(x, table.success(c.name).value) for x, c in zip(xs, scored) if table.success(c.name) is not None]
+    if known:
+        ax.plot(*zip(*known), "s--", color="gray", alpha=0.8, label=f"{TRUE_SUCCESS}: the predicate")
     for x, c in zip(xs, scored):
         if c.name == best:
             ax.plot([x], [table.per_checkpoint[c.name].value], "r*", markersize=16, label=f"best: {c.name}")
@@ -169,38 +253,65 @@ def plot_vpr(path: str, table: VPRTable, checkpoints: Sequence[CheckpointInfo], 
     plt.close(fig)
 
 
+def _header(table: VPRTable, info: Mapping[str, Any]) -> list[str]:
+    """report.md's list of what was evaluated and how."""
+    evaluators = list(info.get("evaluators", []))
+    lines = [f"- run: `{info.get('run_dir', '?')}`",
+             f"- evaluators ({len(evaluators)}): {', '.join(evaluators)}; ballot: {info.get('ballot', '?')}",
+             "- rule: a trial is positive only if every evaluator votes positive; VPR = positive trials / trials"]
+    if table.success_per_checkpoint:
+        lines.append(f"- {TRUE_SUCCESS}: trials the task's success predicate judged successful / trials; "
+                     "the VPR differs from it where the evaluators err")
+    layouts = info.get("layouts")
+    if layouts:
+        lines.append(f"- layouts: case_seed {layouts['case_seed']} (training used {layouts['training_case_seed']})")
+    return lines + [f"- trials per case: {info.get('n_trials', '?')}; policy: {info.get('policy', '?')}",
+                    f"- {small_sample_note(info.get('n_trials'))}"]
+
+
+def _best_line(best: Mapping[str, Any]) -> str:
+    success = best["true_success"]
+    beside = (f"; {TRUE_SUCCESS} {success['success']:.2f} [{success['ci_low']:.2f}, {success['ci_high']:.2f}]"
+              if success else "")
+    return (f"**Best checkpoint: {best['checkpoint']}** "
+            f"(VPR {best['vpr']:.2f} [{best['ci_low']:.2f}, {best['ci_high']:.2f}], n={best['n']}{beside}); "
+            f"{best['note']}. Linked as `best.ckpt`.")
+
+
 def write_report(eval_dir: str, table: VPRTable, checkpoints: Sequence[CheckpointInfo],
-                 info: Mapping[str, Any]) -> dict[str, Any]:
-    """Write the eval dir's report files; returns the JSON summary (also saved)."""
+                 info: Mapping[str, Any], heldout: VPRTable | None = None) -> dict[str, Any]:
+    """Write the eval dir's report files; returns the JSON summary (also saved).
+
+    ``heldout``: the chosen checkpoint's held-out trials (``run_heldout``), reported in a section
+    and as ``best_heldout`` of their own, never among the checkpoints the best is chosen from.
+    """
     os.makedirs(eval_dir, exist_ok=True)
     best = choose_best(table, checkpoints)
+    chosen = _check_heldout(heldout, best) if heldout is not None else None
     title = f"{info.get('task', '?')} {info.get('architecture', '')}: VPR per checkpoint".strip()
     write_csv(os.path.join(eval_dir, "vpr.csv"), _csv_rows(table, checkpoints))
     plot_vpr(os.path.join(eval_dir, "vpr_vs_epoch.png"), table, checkpoints,
              best["checkpoint"] if best else None, title)
     if best is not None:
         best["link"] = link_best(best["path"], eval_dir)
-    evaluators = list(info.get("evaluators", []))
-    lines = [f"# Evaluation: {title}", "",
-             f"- run: `{info.get('run_dir', '?')}`",
-             f"- evaluators ({len(evaluators)}): {', '.join(evaluators)}; ballot: {info.get('ballot', '?')}",
-             "- rule: a trial is positive only if every evaluator votes positive; VPR = positive trials / trials",
-             f"- trials per case: {info.get('n_trials', '?')}; policy: {info.get('policy', '?')}",
-             f"- {small_sample_note(info.get('n_trials'))}", "", markdown_table(table, checkpoints), ""]
+    lines = [f"# Evaluation: {title}", "", *_header(table, info), "", markdown_table(table, checkpoints), ""]
     if table.overall is not None:
-        lines.append(f"All checkpoints together: {_fmt(table.overall)}")
+        beside = f"; {TRUE_SUCCESS}: {_fmt(table.success_overall)}" if table.success_overall else ""
+        lines.append(f"All checkpoints together: {_fmt(table.overall)}{beside}")
     if best is not None:
-        lines += ["", f"**Best checkpoint: {best['checkpoint']}** "
-                      f"(VPR {best['vpr']:.2f} [{best['ci_low']:.2f}, {best['ci_high']:.2f}], n={best['n']}); "
-                      f"{best['note']}. Linked as `best.ckpt`."]
+        lines += ["", _best_line(best)]
     lines += ["", "![VPR against epoch](vpr_vs_epoch.png)", ""]
+    if chosen is not None:
+        lines += heldout_section(table, heldout, chosen)
     with open(os.path.join(eval_dir, "report.md"), "w") as f:
         f.write("\n".join(lines))
     summary = {"kind": SUMMARY_KIND, **dict(info), "best": best,
                "overall": table.overall.as_dict() if table.overall else None,
-               "checkpoints": [{"checkpoint": c.name, "epoch": c.epoch, "path": c.path,
-                                **table.per_checkpoint[c.name].as_dict()}
+               "overall_true_success": _success_dict(table.success_overall),
+               "checkpoints": [{"checkpoint": c.name, "epoch": c.epoch, "path": c.path, **_figures(table, c.name)}
                                for c in checkpoints if c.name in table.per_checkpoint]}
+    if chosen is not None:
+        summary["best_heldout"] = heldout_summary(table, heldout, chosen)
     tmp = os.path.join(eval_dir, "summary.json.tmp")
     with open(tmp, "w") as f:
         json.dump(summary, f, indent=2, default=str)

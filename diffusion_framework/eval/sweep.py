@@ -3,7 +3,9 @@
 The sweep owns the order of trials, their seeds, the vote store and the ballot; running a
 trial is injected (``TrialRunner``), so the protocol is the same for the sim, the robot
 and tests. Each trial's seed depends only on (seed, checkpoint, case, trial), so a resumed
-sweep runs exactly the trials an uninterrupted one would.
+sweep runs exactly the trials an uninterrupted one would. ``run_heldout`` evaluates the
+checkpoint the sweep chose once more, on trials of its own, because its sweep VPR is the
+maximum over checkpoints and so biased upwards.
 """
 from __future__ import annotations
 
@@ -11,17 +13,18 @@ import glob
 import os
 import re
 from dataclasses import dataclass, field
-from typing import Any, Iterable, Protocol, Sequence
+from typing import Any, Collection, Iterable, Protocol, Sequence
 
 from tqdm.auto import tqdm
 
 from diffusion_framework.eval.ballot import Ballot, TrialForVote, stable_int
-from diffusion_framework.eval.report import CheckpointInfo
+from diffusion_framework.eval.report import CheckpointInfo, heldout_checkpoint
 from diffusion_framework.eval.votes import TrialKey, VoteStore
 from diffusion_framework.eval.vpr import VPRTable, vpr_table
 
 _EPOCH = re.compile(r"epoch[=_-]?(\d+)", re.IGNORECASE)
 NOT_SWEPT = {"best.ckpt", "latest.ckpt", "last.ckpt"}
+HELDOUT_SEED_OFFSET = 1_000_003  # held-out trials derive their seeds from seed + this
 
 
 def checkpoint_epoch(path: str) -> int | None:
@@ -109,11 +112,18 @@ def plan(checkpoints: Sequence[CheckpointInfo], cases: Iterable[int], n_trials: 
     return [TrialKey(c.name, case, t) for c in checkpoints for t in range(n_trials) for case in cases]
 
 
+def planned_seeds(checkpoints: Sequence[CheckpointInfo], cases: Iterable[int], n_trials: int,
+                  seed: int) -> dict[TrialKey, int]:
+    """The seed every planned trial runs with."""
+    return {k: trial_seed(seed, k.checkpoint, k.case, k.trial) for k in plan(checkpoints, cases, n_trials)}
+
+
 def run_sweep(checkpoints: Sequence[CheckpointInfo], cases: Iterable[int], n_trials: int, *,
               store: VoteStore, ballot: Ballot, run_trial: TrialRunner, eval_dir: str, seed: int = 0,
               progress: bool = True) -> VPRTable:
     """Run every trial that is not complete yet; each vote is committed as it is cast."""
-    keys = plan(checkpoints, cases, n_trials)
+    seeds = planned_seeds(checkpoints, cases, n_trials, seed)
+    keys = list(seeds)
     by_name = {c.name: c for c in checkpoints}
     done = store.complete_keys()
     pending = [k for k in keys if k not in done]
@@ -122,7 +132,7 @@ def run_sweep(checkpoints: Sequence[CheckpointInfo], cases: Iterable[int], n_tri
     try:
         for key in pending:
             bar.set_postfix_str(str(key))
-            s = trial_seed(seed, key.checkpoint, key.case, key.trial)
+            s = seeds[key]
             attempt = store.begin_trial(key, s)
             spec = TrialSpec(key, by_name[key.checkpoint], s, attempt, trial_dir(eval_dir, key, attempt))
             result = run_trial(spec)
@@ -135,3 +145,23 @@ def run_sweep(checkpoints: Sequence[CheckpointInfo], cases: Iterable[int], n_tri
         bar.close()
     wanted = set(keys)
     return vpr_table(o for o in store.outcomes() if TrialKey(o.checkpoint, o.case, o.trial) in wanted)
+
+
+def run_heldout(chosen: CheckpointInfo, cases: Iterable[int], n_trials: int, *, sweep_seeds: Collection[int],
+                store: VoteStore, ballot: Ballot, run_trial: TrialRunner, eval_dir: str, seed: int = 0,
+                progress: bool = True) -> VPRTable:
+    """Evaluate the checkpoint the sweep chose again: ``n_trials`` new trials per case, resumable.
+
+    The trials are stored under '<name>@heldout' (so they never mix with, nor compete with, the
+    sweep's) and seeded from ``seed + HELDOUT_SEED_OFFSET``; none may reuse a seed of
+    ``sweep_seeds`` (the sweep's, ``planned_seeds``), else it would repeat a sweep trial.
+    """
+    heldout = heldout_checkpoint(chosen)
+    cases = list(cases)
+    heldout_seed = seed + HELDOUT_SEED_OFFSET
+    reused = set(planned_seeds([heldout], cases, n_trials, heldout_seed).values()) & set(sweep_seeds)
+    if reused:
+        raise ValueError(f"held-out trials of {heldout.name} would reuse the sweep's trial seeds {sorted(reused)}; "
+                         f"choose another seed= (now {seed})")
+    return run_sweep([heldout], cases, n_trials, store=store, ballot=ballot, run_trial=run_trial,
+                     eval_dir=eval_dir, seed=heldout_seed, progress=progress)

@@ -210,13 +210,17 @@ class VoteStore:
         return {TrialKey(c, k, t) for _, c, k, t, _, _ in self._complete_rows()}
 
     def outcomes(self) -> list[TrialOutcome]:
-        """Every complete trial with the votes of its counted attempt, in the order they ran."""
+        """Every complete trial with the votes and the predicate's verdict (None on hardware) of its
+        counted attempt, in the order they ran."""
         result = []
         for trial_id, ckpt, case, trial, attempt, _ in self._complete_rows():
             votes = dict(self._db.execute(
                 "SELECT evaluator, vote FROM votes WHERE trial_id=? AND attempt=? ORDER BY evaluator",
                 (trial_id, attempt)).fetchall())
-            result.append(TrialOutcome(ckpt, case, trial, {e: bool(v) for e, v in votes.items()}))
+            (success,) = self._db.execute("SELECT success FROM rollouts WHERE trial_id=? AND attempt=?",
+                                          (trial_id, attempt)).fetchone()  # votes imply a recorded rollout
+            result.append(TrialOutcome(ckpt, case, trial, {e: bool(v) for e, v in votes.items()},
+                                       success=None if success is None else bool(success)))
         return result
 
     def rollout(self, key: TrialKey) -> dict[str, Any] | None:

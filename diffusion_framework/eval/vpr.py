@@ -2,14 +2,16 @@
 
 VPR = positive trials / trials, reported per checkpoint, per (checkpoint, case) and overall,
 each with a Wilson score interval, because a case is typically five trials: 4/5 is
-"somewhere between 0.38 and 0.96", not "0.8".
+"somewhere between 0.38 and 0.96", not "0.8". In simulation each trial also has the task's
+success predicate's verdict; its rate ("true success") is reported beside the VPR, which
+stays the score (the simulated evaluators err, as people do).
 """
 from __future__ import annotations
 
 import math
 from collections import defaultdict
-from dataclasses import dataclass
-from typing import Hashable, Iterable, Mapping
+from dataclasses import dataclass, field
+from typing import Callable, Hashable, Iterable, Mapping
 
 Z_95 = 1.959963984540054  # two-sided 95% standard normal quantile
 
@@ -58,19 +60,21 @@ class Rate:
         lo, hi = self.interval
         return f"{self.value:.2f} [{lo:.2f}, {hi:.2f}] (n={self.n})"
 
-    def as_dict(self) -> dict:
+    def as_dict(self, value_key: str = "vpr") -> dict:
+        """The rate under ``value_key`` ("vpr"; "success" for the predicate's rate), its interval and counts."""
         lo, hi = self.interval
-        return {"vpr": self.value, "ci_low": lo, "ci_high": hi, "positives": self.positives, "n": self.n}
+        return {value_key: self.value, "ci_low": lo, "ci_high": hi, "positives": self.positives, "n": self.n}
 
 
 @dataclass(frozen=True)
 class TrialOutcome:
-    """One complete trial: where it ran and how every evaluator voted."""
+    """One complete trial: where it ran, how every evaluator voted and (sim) the predicate's verdict."""
 
     checkpoint: str
     case: int
     trial: int
     votes: Mapping[str, bool]
+    success: bool | None = None   # the task's success predicate; None on hardware
 
     @property
     def positive(self) -> bool:
@@ -79,11 +83,18 @@ class TrialOutcome:
 
 @dataclass(frozen=True)
 class VPRTable:
-    """VPR per (checkpoint, case), per checkpoint and overall."""
+    """VPR per (checkpoint, case), per checkpoint and overall; beside it the predicate's success rate.
+
+    A success rate exists only for groups whose every trial has a known verdict (sim); on
+    hardware the ``success_*`` fields are empty / None.
+    """
 
     per_case: dict[tuple[str, int], Rate]
     per_checkpoint: dict[str, Rate]
     overall: Rate | None
+    success_per_case: dict[tuple[str, int], Rate] = field(default_factory=dict)
+    success_per_checkpoint: dict[str, Rate] = field(default_factory=dict)
+    success_overall: Rate | None = None
 
     @property
     def checkpoints(self) -> list[str]:
@@ -93,20 +104,49 @@ class VPRTable:
     def cases(self) -> list[int]:
         return sorted({case for _, case in self.per_case})
 
+    def vpr(self, checkpoint: str, case: int | None = None) -> Rate | None:
+        """The VPR of a checkpoint, or of one of its cases; None where it has no complete trial."""
+        return self.per_checkpoint.get(checkpoint) if case is None else self.per_case.get((checkpoint, case))
 
-def _rates(groups: Mapping[Hashable, list[bool]]) -> dict:
-    return {key: Rate(sum(flags), len(flags)) for key, flags in groups.items()}
+    def success(self, checkpoint: str, case: int | None = None) -> Rate | None:
+        """The predicate's success rate likewise; None also where a verdict is unknown (hardware)."""
+        if case is None:
+            return self.success_per_checkpoint.get(checkpoint)
+        return self.success_per_case.get((checkpoint, case))
+
+
+def _rate(flags: list[bool | None]) -> Rate | None:
+    """The rate of a group of trials; None if it is empty or a verdict in it is unknown."""
+    if not flags or any(f is None for f in flags):
+        return None
+    return Rate(sum(flags), len(flags))
+
+
+def _known_rates(groups: Mapping[Hashable, list[bool | None]]) -> dict:
+    """The rate of every group whose verdicts are all known, in the groups' order."""
+    rates = {key: _rate(flags) for key, flags in groups.items()}
+    return {key: rate for key, rate in rates.items() if rate is not None}
+
+
+def _grouped(outcomes: list[TrialOutcome],
+             flag: Callable[[TrialOutcome], bool | None]) -> tuple[dict, dict, Rate | None]:
+    """Rates of ``flag`` per (checkpoint, case), per checkpoint (first-seen order) and overall."""
+    by_case: dict[tuple[str, int], list] = defaultdict(list)
+    by_ckpt: dict[str, list] = defaultdict(list)
+    everything = []
+    for outcome in outcomes:
+        value = flag(outcome)
+        by_case[(outcome.checkpoint, outcome.case)].append(value)
+        by_ckpt[outcome.checkpoint].append(value)
+        everything.append(value)
+    return _known_rates(by_case), _known_rates(by_ckpt), _rate(everything)
 
 
 def vpr_table(outcomes: Iterable[TrialOutcome]) -> VPRTable:
-    """Aggregate complete trials; checkpoints keep their first-seen order."""
-    by_case: dict[tuple[str, int], list[bool]] = defaultdict(list)
-    by_ckpt: dict[str, list[bool]] = defaultdict(list)
-    everything: list[bool] = []
-    for outcome in outcomes:
-        flag = outcome.positive
-        by_case[(outcome.checkpoint, outcome.case)].append(flag)
-        by_ckpt[outcome.checkpoint].append(flag)
-        everything.append(flag)
-    overall = Rate(sum(everything), len(everything)) if everything else None
-    return VPRTable(per_case=_rates(by_case), per_checkpoint=_rates(by_ckpt), overall=overall)
+    """Aggregate complete trials: the VPR and the predicate's success rate; checkpoints keep their first-seen order."""
+    outcomes = list(outcomes)
+    per_case, per_checkpoint, overall = _grouped(outcomes, lambda o: o.positive)
+    success_case, success_ckpt, success_overall = _grouped(outcomes, lambda o: o.success)
+    return VPRTable(per_case=per_case, per_checkpoint=per_checkpoint, overall=overall,
+                    success_per_case=success_case, success_per_checkpoint=success_ckpt,
+                    success_overall=success_overall)
