@@ -22,6 +22,8 @@ import tempfile
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+os.environ.setdefault("MUJOCO_GL", "osmesa")
+os.environ.setdefault("TQDM_DISABLE", "1")  # read when tqdm is imported: JSON lines only
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
@@ -52,9 +54,22 @@ def train(overrides: list[str], buffer: str, seed: int, budgets: list[int], out_
     return {b: ws.checkpoint_path(f"step{b}") for b in budgets}
 
 
+class Blindfolded:
+    """A policy whose cameras in `keys` see black frames: shows whether (and which) vision it uses."""
+
+    def __init__(self, policy, keys: list[str]):
+        self.policy, self.keys, self.device = policy, keys, policy.device
+
+    def predict_action(self, obs, generator=None):
+        return self.policy.predict_action({k: v * 0 if k in self.keys else v for k, v in obs.items()},
+                                          generator=generator)
+
+
 def success_per_case(ckpt: str, cases: list[int], trials: int, trial_seed: int, case_seed: int | None,
-                     time_limit_s: float | None, env_overrides: list[str]) -> dict[int, int]:
+                     time_limit_s: float | None, env_overrides: list[str], blind: list[str] = ()) -> dict[int, int]:
     policy, train_cfg = load_policy(ckpt)
+    if blind:
+        policy = Blindfolded(policy, list(blind))
     task_cfg = OmegaConf.to_container(train_cfg.task, resolve=True)
     if case_seed is not None:
         task_cfg["sim"]["case_seed"] = int(case_seed)
@@ -71,7 +86,7 @@ def success_per_case(ckpt: str, cases: list[int], trials: int, trial_seed: int, 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--buffer", required=True)
+    parser.add_argument("--buffer", help="the replay buffer to train on (not needed with --checkpoint)")
     parser.add_argument("--budgets", default="500,1000,2000", help="gradient steps, comma-separated")
     parser.add_argument("--seeds", default="0,1", help="training seeds")
     parser.add_argument("--cases", default=None, help="default: every case of the task")
@@ -82,39 +97,47 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--out", default=None, help="keep the runs here (default: a temporary dir)")
     parser.add_argument("--env", action="append", default=[], help="eval env override, e.g. env.control_hz=10")
+    parser.add_argument("--blind", default="", help="cameras zeroed at evaluation, e.g. camera_0,camera_1")
+    parser.add_argument("--checkpoint", action="append", default=[],
+                        help="evaluate this checkpoint instead of training (repeatable; --budgets/--seeds unused)")
     parser.add_argument("overrides", nargs="*", help="train.py overrides (after --)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    os.environ.setdefault("MUJOCO_GL", "osmesa")
     budgets = sorted(int(b) for b in args.budgets.split(","))
     seeds = [int(s) for s in args.seeds.split(",")]
-    totals = {b: [0, 0] for b in budgets}
+    blind = [k for k in args.blind.split(",") if k]
+    totals: dict[int | str, list[int]] = {}
+
+    def evaluate(ckpt: str, row: dict) -> None:
+        n_cases = int(load_policy(ckpt)[1].task.sim.n_cases)
+        cases = [int(c) for c in args.cases.split(",")] if args.cases else list(range(n_cases))
+        start = time.perf_counter()
+        wins = success_per_case(ckpt, cases, args.trials, args.trial_seed, args.eval_case_seed,
+                                args.time_limit_s, args.env, blind)
+        n, k = len(cases) * args.trials, sum(wins.values())
+        total = totals.setdefault(row.get("steps", ckpt), [0, 0])
+        total[0] += k
+        total[1] += n
+        print(json.dumps({"bench": "learning", **row, "successes": k, "trials": n, "success_rate": round(k / n, 3),
+                          "per_case": wins, "eval_case_seed": args.eval_case_seed, "blind": blind,
+                          "eval_s": round(time.perf_counter() - start, 1), "overrides": args.overrides}), flush=True)
+
+    if args.checkpoint:
+        for ckpt in args.checkpoint:
+            evaluate(ckpt, {"checkpoint": ckpt})
+        return
     with tempfile.TemporaryDirectory() as tmp:
-        root = args.out or tmp
         for seed in seeds:
             start = time.perf_counter()
-            ckpts = train(args.overrides, args.buffer, seed, budgets, os.path.join(root, f"seed{seed}"))
-            train_s = time.perf_counter() - start
+            ckpts = train(args.overrides, args.buffer, seed, budgets, os.path.join(args.out or tmp, f"seed{seed}"))
+            train_s = round(time.perf_counter() - start, 1)
             for budget, ckpt in ckpts.items():
-                n_cases = int(load_policy(ckpt)[1].task.sim.n_cases)
-                cases = [int(c) for c in args.cases.split(",")] if args.cases else list(range(n_cases))
-                start = time.perf_counter()
-                wins = success_per_case(ckpt, cases, args.trials, args.trial_seed, args.eval_case_seed,
-                                        args.time_limit_s, args.env)
-                n, k = len(cases) * args.trials, sum(wins.values())
-                totals[budget][0] += k
-                totals[budget][1] += n
-                print(json.dumps({"bench": "learning", "seed": seed, "steps": budget, "successes": k, "trials": n,
-                                  "success_rate": round(k / n, 3), "per_case": wins,
-                                  "eval_case_seed": args.eval_case_seed, "train_s": round(train_s, 1),
-                                  "eval_s": round(time.perf_counter() - start, 1), "overrides": args.overrides}),
-                      flush=True)
+                evaluate(ckpt, {"seed": seed, "steps": budget, "train_s": train_s})
     for budget, (k, n) in totals.items():
         low, high = wilson_interval(k, n)
         print(json.dumps({"bench": "learning_curve", "steps": budget, "successes": k, "trials": n,
                           "success_rate": round(k / n, 3), "wilson95": [round(low, 3), round(high, 3)],
-                          "seeds": seeds, "eval_case_seed": args.eval_case_seed}), flush=True)
-
+                          "seeds": seeds, "eval_case_seed": args.eval_case_seed, "blind": blind}), flush=True)
 
 if __name__ == "__main__":
     main()

@@ -6,16 +6,24 @@ from helpers_train import CONF_DIR, compose_train
 
 def test_cpu_demo_preset_overrides_the_training_defaults():
     default, demo = compose_train([]), compose_train(["experiment=cpu_demo"])
-    assert default.training.num_epochs != demo.training.num_epochs == 12
+    assert default.training.max_steps is None and demo.training.max_steps == 2000  # a budget in steps
     assert default.n_obs_steps == 2 and demo.n_obs_steps == 1
-    assert demo.training.checkpoint_every == 3 and demo.optimizer.lr == 1.0e-3
+    assert demo.training.checkpoint_every == 4 and demo.optimizer.lr == 1.0e-3
+    assert (demo.encoder.pool, demo.encoder.stem_maxpool, demo.encoder.stages) == ("spatial_softmax", False, 2)
+    assert (default.encoder.pool, default.encoder.stem_maxpool, default.encoder.stages) == ("avg", True, 4)
     assert demo.policy.relative_position and not default.policy.relative_position
     assert demo.encoder.crop_ratio == 1.0 != default.encoder.crop_ratio
     assert demo.policy.noise_scheduler.prediction_type == "sample" != default.policy.noise_scheduler.prediction_type
     assert list(demo.denoiser.down_dims) == [64, 128, 256] and demo.encoder.feature_dim == 64
     assert demo.encoder.backbone == "resnet18" and demo.denoiser._target_.endswith("ConditionalUnet1D")
     # a command-line override still wins over the preset
-    assert compose_train(["experiment=cpu_demo", "training.num_epochs=3"]).training.num_epochs == 3
+    assert compose_train(["experiment=cpu_demo", "training.max_steps=30"]).training.max_steps == 30
+
+
+def test_cpu_long_preset_is_the_demo_recipe_with_ten_times_the_steps():
+    demo, long = compose_train(["experiment=cpu_demo"]), compose_train(["experiment=cpu_long"])
+    assert long.training.max_steps == 20000 == 10 * demo.training.max_steps
+    assert long.encoder == demo.encoder and long.denoiser == demo.denoiser and long.policy == demo.policy
 
 
 def test_table1_presets_pick_their_architecture():
