@@ -1,4 +1,4 @@
-# ResNet34 per camera whose C2-C5 maps feed a Feature Pyramid Network; the four levels are
+# ResNet34 per camera whose C2-C5 maps feed a Feature Pyramid Network; its levels are
 # pooled (average or keypoints) and fused into one embedding (the paper's best perception module).
 _target_: diffusion_framework.model.encoders.ObsEncoder
 _partial_: true            # the policy adds shape_meta and image_size
