@@ -3,19 +3,21 @@
     python bench/learning.py --buffer data/demo_pick_place_4cases_noise0.02.zarr \
         --budgets 500,1000,2000 --seeds 0,1 --trials 5 [--eval-case-seed 1] -- experiment=cpu_demo ...
 
+    python bench/learning.py --checkpoint <run>/checkpoints/epoch=0012.ckpt [--blind camera_0,camera_1]
+
 For every training seed, one run of max(budgets) gradient steps (the LR schedule spans that run)
 is snapshotted at each budget; each snapshot's EMA policy is rolled out on every case for
-`--trials` trials with trial seeds that no checkpoint sweep uses (`--trial-seed`, default 10_000+),
-and success is the task's predicate, not a ballot. `--eval-case-seed` draws the cases' layouts
-from another seed than the training data's, so the number is a score on layouts never seen.
-The overrides after `--` are train.py's. One line per (seed, budget) and a summary per budget with
-a Wilson 95% interval over all trials of all seeds.
+`--trials` trials with seeds of their own (`--trial-seed` + 1000 x case + trial, not the sweep's
+hashed ones), and success is the task's predicate, not a ballot. `--eval-case-seed` draws the
+cases' layouts from another seed than the training data's, so the number is a score on layouts
+never seen; `--blind` blacks out cameras (does the policy use them?); `--checkpoint` evaluates
+given checkpoints instead of training. The overrides after `--` are train.py's. One line per
+(seed, budget) and a summary per budget with a Wilson 95% interval over all trials of all seeds.
 """
 from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 import tempfile

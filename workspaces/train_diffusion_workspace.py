@@ -233,7 +233,7 @@ class TrainDiffusionWorkspace(BaseWorkspace):
     @property
     def total_steps(self) -> int:
         """The run's budget in gradient steps: training.max_steps, else num_epochs whole epochs."""
-        max_steps = self.cfg.training.get("max_steps")
+        max_steps = self.cfg.training.max_steps
         return int(max_steps) if max_steps else int(self.cfg.training.num_epochs) * len(self.train_loader)
 
     @property
@@ -262,7 +262,7 @@ class TrainDiffusionWorkspace(BaseWorkspace):
         self.loader_generator.manual_seed(cfg.seed * 1_000_003 + epoch)
         self.model.train()
         losses = []
-        snapshots = {int(s) for s in cfg.training.get("checkpoint_steps") or ()}
+        snapshots = {int(s) for s in cfg.training.checkpoint_steps or ()}
         bar = tqdm(self.train_loader, desc=f"epoch {epoch + 1}/{self.num_epochs}", leave=False)
         for batch in bar:
             loss = self.train_step(batch)
