@@ -32,13 +32,14 @@ import torch  # noqa: E402
 from hydra import compose, initialize_config_dir  # noqa: E402
 from omegaconf import OmegaConf, open_dict  # noqa: E402
 
+from bench.policy_common import CONF_DIR  # noqa: E402
 from diffusion_framework.env.factory import make_env  # noqa: E402
+from diffusion_framework.eval.evaluate import eval_task  # noqa: E402
 from diffusion_framework.eval.rollout import RolloutConfig, run_rollout  # noqa: E402
 from diffusion_framework.eval.vpr import wilson_interval  # noqa: E402
 from diffusion_framework.policy.loading import load_policy  # noqa: E402
 from workspaces.train_diffusion_workspace import TrainDiffusionWorkspace  # noqa: E402
 
-CONF_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "conf")
 
 
 def compose_config(name: str, overrides: list[str]):
@@ -67,20 +68,19 @@ class Blindfolded:
                                           generator=generator)
 
 
-def success_per_case(ckpt: str, cases: list[int], trials: int, trial_seed: int, case_seed: int | None,
+def success_per_case(ckpt: str, cases: list[int] | None, trials: int, trial_seed: int, case_seed: int | None,
                      time_limit_s: float | None, env_overrides: list[str], blind: list[str] = ()) -> dict[int, int]:
+    """Successes per case (default: every case of the task) of `trials` rollouts each."""
     policy, train_cfg = load_policy(ckpt)
     if blind:
         policy = Blindfolded(policy, list(blind))
-    task_cfg = OmegaConf.to_container(train_cfg.task, resolve=True)
-    if case_seed is not None:
-        task_cfg["sim"]["case_seed"] = int(case_seed)
+    task_cfg = OmegaConf.to_container(eval_task(train_cfg.task, case_seed)[0], resolve=True)
     env_cfg = OmegaConf.merge(compose_config("eval_real", ["run_dir=none", *env_overrides]).env,
                               {"n_obs_steps": int(train_cfg.n_obs_steps)})
     wins = {}
     with make_env(env_cfg, task_cfg) as env:
         rollout = RolloutConfig(time_limit_s=float(time_limit_s or env.task.time_limit_s))
-        for case in cases:
+        for case in range(env.task.n_cases) if cases is None else cases:
             wins[case] = sum(bool(run_rollout(env, policy, task_cfg["shape_meta"], case, rollout,
                                               seed=trial_seed + 1000 * case + k).success) for k in range(trials))
     return wins
@@ -110,13 +110,13 @@ def main() -> None:
     blind = [k for k in args.blind.split(",") if k]
     totals: dict[int | str, list[int]] = {}
 
+    cases = [int(c) for c in args.cases.split(",")] if args.cases else None
+
     def evaluate(ckpt: str, row: dict) -> None:
-        n_cases = int(load_policy(ckpt)[1].task.sim.n_cases)
-        cases = [int(c) for c in args.cases.split(",")] if args.cases else list(range(n_cases))
         start = time.perf_counter()
         wins = success_per_case(ckpt, cases, args.trials, args.trial_seed, args.eval_case_seed,
                                 args.time_limit_s, args.env, blind)
-        n, k = len(cases) * args.trials, sum(wins.values())
+        n, k = len(wins) * args.trials, sum(wins.values())
         total = totals.setdefault(row.get("steps", ckpt), [0, 0])
         total[0] += k
         total[1] += n
