@@ -1,11 +1,15 @@
-"""Observation-to-action-chunk latency (batch 1) per architecture and sampler, on the CPU.
+"""Observation-to-action-chunk latency (batch 1) per architecture and sampler on the CPU, and where it goes.
 
-    python bench/inference.py [--calls 15] [--threads 2]
+    python bench/inference.py [--calls 15] [--threads 2] [--arch resnet18-transformer]
+    python bench/inference.py --baseline 1fa1308 [--rounds 2]   # beside another revision's code, as ratios
+    python bench/inference.py --profile                          # milliseconds per part of one call
+    python bench/inference.py --precision fp32,bf16              # weights in bfloat16 (CPUs with AMX) beside fp32
 
-DDPM-100, DDIM-16 and DDIM-10 for each Table I architecture (two 96x96 cameras, 84x84 centre
-crop, horizon 16, paper-size configs). The encoder runs once per call; only the denoiser
-loops. Target: resnet18-transformer with DDIM-10 under 150 ms p50, for 10 Hz control on a PC
-without a GPU. One JSON object per line, then the samplers side by side as ratios.
+DDPM-100, DDIM-16, DDIM-10, DPM-Solver++-5 and UniPC-5 for each Table I architecture (two 96x96
+cameras, 84x84 centre crop, horizon 16, paper-size configs). The encoder and the denoiser's
+observation part ("condition") run once per call; only the denoiser step and the sampler step loop.
+Target: resnet18-transformer with DDIM-10 at most 100 ms p50, for 10 Hz control on a PC without a
+GPU. One JSON object per line, then the samplers (or the revisions) side by side as ratios.
 """
 from __future__ import annotations
 
@@ -21,10 +25,12 @@ import hydra  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from bench.policy_common import TABLE1, arch_name, compose_arch, fit_synthetic_normalizer, synthetic_batch  # noqa: E402
+from bench import baseline  # noqa: E402
+from bench.policy_common import TABLE1, arch_name, compose_arch, fit_synthetic_normalizer, profile_parts, synthetic_batch  # noqa: E402
 
-SAMPLERS = [("ddpm", 100), ("ddim", 16), ("ddim", 10)]
-TARGET = {"arch": "resnet18-transformer", "sampler": "ddim-10", "p50_ms": 150.0}
+SAMPLERS = [("ddpm", 100), ("ddim", 16), ("ddim", 10), ("dpmsolver++", 5), ("unipc", 5)]
+TARGET = {"arch": "resnet18-transformer", "sampler": "ddim-10", "p50_ms": 100.0}
+PARTS = ["encoder", "condition", "denoiser step", "sampler step"]
 
 
 def latencies(fn, calls: int) -> np.ndarray:
@@ -37,37 +43,91 @@ def latencies(fn, calls: int) -> np.ndarray:
     return np.asarray(out)
 
 
+def policy_and_obs(encoder: str, denoiser: str, kind: str, steps: int, precision: str = "fp32"):
+    policy = hydra.utils.instantiate(compose_arch(encoder, denoiser).policy).eval()
+    fit_synthetic_normalizer(policy)
+    policy.set_noise_scheduler(kind, steps)
+    if precision != "fp32":
+        policy.set_precision(precision)
+    return policy, synthetic_batch(1)["obs"]
+
+
+def measure(encoder: str, denoiser: str, kind: str, steps: int, calls: int, precision: str = "fp32") -> dict:
+    """p50/p95 milliseconds of predict_action at batch 1, and of its encoder part."""
+    policy, obs = policy_and_obs(encoder, denoiser, kind, steps, precision)
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16"):
+        enc = latencies(lambda: policy.encode_obs(obs), calls)
+    ms = latencies(lambda: policy.predict_action(obs), calls)
+    row = {"bench": "inference", "arch": arch_name(encoder, denoiser), "sampler": f"{kind}-{steps}",
+           "precision": precision, "batch": 1,
+           "p50_ms": round(float(np.percentile(ms, 50)), 1), "p95_ms": round(float(np.percentile(ms, 95)), 1),
+           "encoder_p50_ms": round(float(np.median(enc)), 1), "calls": len(ms), "threads": torch.get_num_threads()}
+    if (row["arch"], row["sampler"]) == (TARGET["arch"], TARGET["sampler"]):
+        row["target_p50_ms"] = TARGET["p50_ms"]
+        row["meets_target"] = row["p50_ms"] <= TARGET["p50_ms"]
+    return row
+
+
+def profile(encoder: str, denoiser: str, kind: str, steps: int, calls: int, precision: str = "fp32") -> dict:
+    """Milliseconds per part of one predict_action call (all sampling steps summed)."""
+    policy, obs = policy_and_obs(encoder, denoiser, kind, steps, precision)
+    return {"bench": "inference_profile", "arch": arch_name(encoder, denoiser), "sampler": f"{kind}-{steps}",
+            "precision": precision, "calls": calls, "threads": torch.get_num_threads(),
+            **profile_parts(lambda: policy.predict_action(obs), PARTS, calls)}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--calls", type=int, default=15)
     parser.add_argument("--ddpm-calls", type=int, default=5)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--arch", default=None, help="one of " + ", ".join(arch_name(*a) for a in TABLE1))
+    parser.add_argument("--sampler", default=None, help="one of " + ", ".join(f"{k}-{s}" for k, s in SAMPLERS))
+    parser.add_argument("--baseline", metavar="REV", help="also measure git revision REV's code, alternately")
+    parser.add_argument("--rounds", type=int, default=2, help="alternating rounds of --baseline")
+    parser.add_argument("--profile", action="store_true", help="milliseconds per part of a call")
+    parser.add_argument("--precision", default="fp32",
+                        help="the policy's inference arithmetic, fp32 and/or bf16 (comma-separated: side by side)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
-    obs = synthetic_batch(1)["obs"]
+    archs = [a for a in TABLE1 if args.arch in (None, arch_name(*a))]
+    samplers = [s for s in SAMPLERS if args.sampler in (None, f"{s[0]}-{s[1]}")]
+    precisions = args.precision.split(",")
+    if not archs or not samplers or not set(precisions) <= {"fp32", "bf16"}:
+        parser.error(f"--arch/--sampler/--precision: expected one of {[arch_name(*a) for a in TABLE1]} / "
+                     f"{[f'{k}-{s}' for k, s in SAMPLERS]} / fp32,bf16")
     rows = []
-    for encoder, denoiser in TABLE1:
-        policy = hydra.utils.instantiate(compose_arch(encoder, denoiser).policy).eval()
-        fit_synthetic_normalizer(policy)
-        with torch.no_grad():
-            enc = latencies(lambda: policy.encode_obs(obs), args.calls)
-        for kind, steps in SAMPLERS:
-            policy.set_noise_scheduler(kind, steps)
-            ms = latencies(lambda: policy.predict_action(obs), args.ddpm_calls if steps > 20 else args.calls)
-            row = {"bench": "inference", "arch": arch_name(encoder, denoiser), "sampler": f"{kind}-{steps}",
-                   "batch": 1, "p50_ms": round(float(np.percentile(ms, 50)), 1),
-                   "p95_ms": round(float(np.percentile(ms, 95)), 1), "encoder_p50_ms": round(float(np.median(enc)), 1),
-                   "calls": len(ms), "threads": torch.get_num_threads()}
-            if (row["arch"], row["sampler"]) == (TARGET["arch"], TARGET["sampler"]):
-                row["target_p50_ms"] = TARGET["p50_ms"]
-                row["meets_target"] = row["p50_ms"] < TARGET["p50_ms"]
-            rows.append(row)
-            print(json.dumps(row), flush=True)
-    for arch in dict.fromkeys(r["arch"] for r in rows):
-        mine = {r["sampler"]: r["p50_ms"] for r in rows if r["arch"] == arch}
-        print(json.dumps({"bench": "inference_ratios", "arch": arch, "baseline": "ddim-10",
-                          "p50_ratio": {s: round(v / mine["ddim-10"], 2) for s, v in mine.items()}}))
+    for encoder, denoiser in archs:
+        for kind, steps in samplers:
+            kwargs = dict(encoder=encoder, denoiser=denoiser, kind=kind, steps=steps,
+                          calls=args.ddpm_calls if steps > 20 else args.calls)
+            if args.profile:
+                for precision in precisions:
+                    print(json.dumps(profile(**kwargs, precision=precision)), flush=True)
+            elif args.baseline:
+                sides = {args.baseline: (baseline.tree(args.baseline), kwargs),
+                         **{f"current {p}": (baseline.REPO, {**kwargs, "precision": p}) for p in precisions}}
+                p50 = {name: [] for name in sides}
+                for _ in range(args.rounds):
+                    for name, (root, kw) in sides.items():
+                        row = baseline.call(root, "bench.inference", "measure", kw, args.threads)
+                        p50[name].append(row["p50_ms"])
+                        print(json.dumps({**row, "side": name}), flush=True)
+                med = {name: float(np.median(v)) for name, v in p50.items()}
+                print(json.dumps({"bench": "inference_vs_baseline", "arch": arch_name(encoder, denoiser),
+                                  "sampler": f"{kind}-{steps}", "p50_ms": med,
+                                  "speedup": {name: round(med[args.baseline] / v, 3) for name, v in med.items()}}),
+                      flush=True)
+            else:
+                for precision in precisions:
+                    rows.append(measure(**kwargs, precision=precision))
+                    print(json.dumps(rows[-1]), flush=True)
+    for arch, precision in dict.fromkeys((r["arch"], r["precision"]) for r in rows):
+        mine = {r["sampler"]: r["p50_ms"] for r in rows if (r["arch"], r["precision"]) == (arch, precision)}
+        if "ddim-10" in mine:
+            print(json.dumps({"bench": "inference_ratios", "arch": arch, "precision": precision, "baseline": "ddim-10",
+                              "p50_ratio": {s: round(v / mine["ddim-10"], 2) for s, v in mine.items()}}))
 
 
 if __name__ == "__main__":

@@ -2,11 +2,12 @@
 from __future__ import annotations
 
 import os
+import time
 
 import numpy as np
 import torch
 from hydra import compose, initialize_config_dir
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 CONF_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "conf")
 TABLE1 = [("resnet18", "unet"), ("resnet18", "transformer"), ("resnet34", "transformer"),
@@ -53,3 +54,47 @@ def synthetic_batch(batch: int, seed: int = 0, image_size: int = IMAGE_SIZE, n_o
                 "state": torch.from_numpy(synthetic_raw(batch * n_obs_steps, rng).reshape(batch, n_obs_steps, 7))},
         "action": torch.from_numpy(synthetic_raw(batch * HORIZON, rng).reshape(batch, HORIZON, 7)),
     }
+
+
+def profile_parts(fn, labels: list[str], repeats: int, nested: dict[str, list[str]] | None = None) -> dict:
+    """Milliseconds per call of `fn` spent in each of its torch.profiler labels (`record_function`),
+    over `repeats` calls after one warm-up. A label's time excludes the labels nested in it
+    (`nested`: parent -> children); "other" is the rest of the wall time."""
+    fn()
+    with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU]) as prof:
+        start = time.perf_counter()
+        for _ in range(repeats):
+            fn()
+        wall_ms = (time.perf_counter() - start) * 1e3 / repeats
+    total = {label: 0.0 for label in labels}
+    for event in prof.key_averages():
+        if event.key in total:
+            total[event.key] += event.cpu_time_total / 1e3 / repeats
+    nested = nested or {}
+    children = {c for cs in nested.values() for c in cs}
+    parts = {label: total[label] - sum(total[c] for c in nested.get(label, ())) for label in labels}
+    parts["other"] = wall_ms - sum(total[label] for label in labels if label not in children)
+    return {"wall_ms": round(wall_ms, 1), "ms": {k: round(v, 1) for k, v in parts.items()},
+            "share": {k: round(v / wall_ms, 3) for k, v in parts.items()}}
+
+
+def synthetic_loader(cfg: DictConfig, batch: int, n_episodes: int = 4, n_steps: int = 64) -> torch.utils.data.DataLoader:
+    """The training DataLoader (uint8 images, in memory) over a replay buffer of random episodes
+    shaped as `cfg`'s task: what the "data" part of a training step costs."""
+    from diffusion_framework.data.dataset import EpisodeDataset
+    from diffusion_framework.data.replay_buffer import ReplayBuffer
+
+    rng = np.random.default_rng(0)
+    h, w = cfg.task.image_size
+    buffer = ReplayBuffer.in_memory()
+    for ep in range(n_episodes):
+        raw = synthetic_raw(n_steps, rng)
+        buffer.add_episode({
+            "timestamp": 0.1 * np.arange(n_steps), "robot_eef_pose": raw[:, :6], "robot_gripper_pwm": raw[:, 6:],
+            "action": synthetic_raw(n_steps, rng),
+            **{cam: rng.integers(0, 256, (n_steps, h, w, 3), dtype=np.uint8) for cam in ("camera_0", "camera_1")},
+        }, dict(operator="bench", task="bench", case=ep, camera_setup="default", start_time=float(ep), fps=10.0,
+                success=True))
+    dataset = EpisodeDataset(buffer, OmegaConf.to_container(cfg.task.shape_meta, resolve=True), cfg.horizon,
+                             cfg.n_obs_steps, cfg.n_action_steps, image_dtype="uint8")
+    return torch.utils.data.DataLoader(dataset, batch_size=batch, shuffle=True, num_workers=0, drop_last=True)

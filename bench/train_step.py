@@ -1,14 +1,17 @@
-"""Training throughput (samples/s) of the four Table I architectures on the CPU.
+"""Training throughput (samples/s) of the Table I architectures on the CPU, and where a step's time goes.
 
-    python bench/train_step.py [--steps 3] [--batch 32] [--threads 2]
-    python bench/train_step.py --demo [--steps 8]
+    python bench/train_step.py [--steps 3] [--batch 32] [--threads 2] [--arch resnet18-unet]
+    python bench/train_step.py --demo                          # the README demo's step (experiment=cpu_demo)
+    python bench/train_step.py --baseline 1fa1308 [--rounds 2] # beside another revision's code, as a ratio
+    python bench/train_step.py --compare training.amp=true     # beside a config change (bf16 autocast), as a ratio
+    python bench/train_step.py --profile                       # milliseconds per part of one step
 
-Batch 32, two 96x96 cameras with an 84x84 crop, horizon 16, n_obs_steps 2, the default
-(paper-size) encoder and denoiser configs. A step is the workspace's real training step:
-loss, backward, gradient clipping, AdamW, EMA. One JSON object per line; the last lines put
-the architectures side by side as ratios to the first.
---demo: the README demo's step instead (experiment=cpu_demo, 32x32 cameras), with the fused
-AdamW against the per-tensor one (optimizer.fused), as a ratio.
+Batch 32, two 96x96 cameras with an 84x84 crop, horizon 16, n_obs_steps 2, the default (paper-size)
+encoder and denoiser configs; --demo: 32x32 cameras, one frame, experiment=cpu_demo. A step is the
+workspace's real training step: loss, backward, gradient clipping, AdamW, EMA. --profile splits it
+into the parts train_step labels (encoder, denoiser, loss, backward, clip, optimizer, ema) plus the
+DataLoader's time per batch ("data", uint8 images from an in-memory replay buffer). One JSON object
+per line; the last lines put the alternatives side by side as ratios.
 """
 from __future__ import annotations
 
@@ -21,23 +24,33 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from bench.policy_common import IMAGE_SIZE, N_OBS_STEPS, TABLE1, arch_name, compose_arch, fit_synthetic_normalizer, synthetic_batch  # noqa: E402
+from bench import baseline  # noqa: E402
+from bench.policy_common import (IMAGE_SIZE, N_OBS_STEPS, TABLE1, arch_name, compose_arch,  # noqa: E402
+                                 fit_synthetic_normalizer, profile_parts, synthetic_batch, synthetic_loader)
 from workspaces.train_diffusion_workspace import TrainDiffusionWorkspace  # noqa: E402
 
-DEMO_IMAGE_SIZE = 32  # .ci/demo's cameras
+DEMO = {"extra": ["experiment=cpu_demo"], "image_size": 32, "n_obs_steps": 1}  # .ci/demo's step
+PARTS = ["encoder", "denoiser", "loss", "backward", "clip", "optimizer", "ema"]
+
+
+def workspace(encoder: str, denoiser: str, out: str, extra: list[str], image_size: int, n_obs_steps: int):
+    cfg = compose_arch(encoder, denoiser, list(extra), image_size, n_obs_steps)
+    ws = TrainDiffusionWorkspace(cfg, output_dir=out)
+    fit_synthetic_normalizer(ws.model)
+    ws.ema.copy_from(ws.model)
+    ws.model.train()
+    return ws
 
 
 def measure(encoder: str, denoiser: str, batch_size: int, steps: int, extra: list[str] = (),
             image_size: int = IMAGE_SIZE, n_obs_steps: int = N_OBS_STEPS) -> dict:
+    """Median seconds per training step on a synthetic batch (after one warm-up step)."""
     with tempfile.TemporaryDirectory() as out:
-        cfg = compose_arch(encoder, denoiser, list(extra), image_size, n_obs_steps)
-        ws = TrainDiffusionWorkspace(cfg, output_dir=out)
-        fit_synthetic_normalizer(ws.model)
-        ws.ema.copy_from(ws.model)
-        batch = synthetic_batch(batch_size, image_size=image_size, n_obs_steps=cfg.n_obs_steps)
-        ws.model.train()
+        ws = workspace(encoder, denoiser, out, list(extra), image_size, n_obs_steps)
+        batch = synthetic_batch(batch_size, image_size=image_size, n_obs_steps=ws.cfg.n_obs_steps)
         ws.train_step(batch)  # warm-up
         times = []
         for _ in range(steps):
@@ -51,31 +64,73 @@ def measure(encoder: str, denoiser: str, batch_size: int, steps: int, extra: lis
             "params_m": round(n_params / 1e6, 2), "threads": torch.get_num_threads(), "steps": steps}
 
 
+def profile(encoder: str, denoiser: str, batch_size: int, steps: int, extra: list[str] = (),
+            image_size: int = IMAGE_SIZE, n_obs_steps: int = N_OBS_STEPS) -> dict:
+    """Milliseconds per part of a training step, and the DataLoader's milliseconds per batch."""
+    with tempfile.TemporaryDirectory() as out:
+        ws = workspace(encoder, denoiser, out, list(extra), image_size, n_obs_steps)
+        batch = synthetic_batch(batch_size, image_size=image_size, n_obs_steps=ws.cfg.n_obs_steps)
+        parts = profile_parts(lambda: ws.train_step(batch), PARTS, steps, nested={"loss": ["denoiser"]})
+        loader = synthetic_loader(ws.cfg, batch_size)
+        batches = iter(loader)
+        next(batches)
+        start = time.perf_counter()
+        n = sum(1 for _ in zip(range(steps), batches))
+        data_ms = (time.perf_counter() - start) * 1e3 / n
+    parts["ms"]["data"] = round(data_ms, 1)
+    parts["share_of_step_plus_data"] = {k: round(v / (parts["wall_ms"] + data_ms), 3) for k, v in parts["ms"].items()}
+    return {"bench": "train_step_profile", "arch": arch_name(encoder, denoiser), "overrides": list(extra),
+            "batch": batch_size, "steps": steps, "threads": torch.get_num_threads(), **parts}
+
+
+def side_by_side(label: str, runs: dict[str, list[dict]]) -> dict:
+    """Median samples/s of each alternative, and each one's ratio to the first (the baseline, if any)."""
+    medians = {name: float(np.median([r["samples_per_s"] for r in rs])) for name, rs in runs.items()}
+    first = next(iter(medians.values()))
+    return {"bench": "train_step_ratio", "config": label, "samples_per_s": medians,
+            "ratio_to_first": {name: round(v / first, 3) for name, v in medians.items()}}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=3)
     parser.add_argument("--batch", type=int, default=32)
     parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--demo", action="store_true", help="the cpu_demo step, fused vs per-tensor AdamW")
+    parser.add_argument("--arch", default=None, help="one of " + ", ".join(arch_name(*a) for a in TABLE1))
+    parser.add_argument("--demo", action="store_true", help="the cpu_demo step instead of the paper-size one")
+    parser.add_argument("--baseline", metavar="REV", help="also measure git revision REV's code, alternately")
+    parser.add_argument("--compare", metavar="OVERRIDE", action="append", default=[],
+                        help="also measure with this config override (repeatable), alternately")
+    parser.add_argument("--rounds", type=int, default=2, help="alternating rounds of --baseline/--compare")
+    parser.add_argument("--profile", action="store_true", help="milliseconds per part of a step")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
+    archs = [a for a in TABLE1 if args.arch in (None, arch_name(*a))]
+    if not archs:
+        parser.error(f"--arch {args.arch!r}: expected one of {[arch_name(*a) for a in TABLE1]}")
     if args.demo:
-        loop, fused = (measure("resnet18", "unet", args.batch, args.steps, ["experiment=cpu_demo", f"optimizer.fused={f}"],
-                               image_size=DEMO_IMAGE_SIZE, n_obs_steps=1) for f in ("false", "true"))
-        for r in (loop, fused):
-            print(json.dumps(r), flush=True)
-        print(json.dumps({"bench": "train_step_demo_ratio", "fused_over_per_tensor_samples_per_s":
-                          round(fused["samples_per_s"] / loop["samples_per_s"], 3)}))
-        return
-    results = []
-    for encoder, denoiser in TABLE1:
-        results.append(measure(encoder, denoiser, args.batch, args.steps))
-        print(json.dumps(results[-1]), flush=True)
-    base = results[0]
-    print(json.dumps({"bench": "train_step_ratios", "baseline": base["arch"],
-                      "samples_per_s_ratio": {r["arch"]: round(r["samples_per_s"] / base["samples_per_s"], 3)
-                                              for r in results}}))
+        archs = [("resnet18", "unet")]
+    setting = DEMO if args.demo else {"extra": [], "image_size": IMAGE_SIZE, "n_obs_steps": N_OBS_STEPS}
+    for encoder, denoiser in archs:
+        kwargs = dict(encoder=encoder, denoiser=denoiser, batch_size=args.batch, steps=args.steps, **setting)
+        label = arch_name(encoder, denoiser) + (" cpu_demo" if args.demo else "")
+        if args.profile:
+            print(json.dumps(profile(**kwargs)), flush=True)
+            continue
+        if not (args.baseline or args.compare):
+            print(json.dumps(measure(**kwargs)), flush=True)
+            continue
+        sides = {args.baseline: (baseline.tree(args.baseline), kwargs)} if args.baseline else {}
+        sides["current"] = (baseline.REPO, kwargs)
+        for override in args.compare:
+            sides[override] = (baseline.REPO, {**kwargs, "extra": [*setting["extra"], override]})
+        runs = {name: [] for name in sides}
+        for _ in range(args.rounds):
+            for name, (root, kw) in sides.items():
+                runs[name].append(baseline.call(root, "bench.train_step", "measure", kw, args.threads))
+                print(json.dumps({**runs[name][-1], "side": name}), flush=True)
+        print(json.dumps(side_by_side(label, runs)), flush=True)
 
 
 if __name__ == "__main__":

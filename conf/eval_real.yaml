@@ -21,8 +21,9 @@ case_seed: null            # sim: draw the cases (layouts) from this seed, not t
 
 policy:
   use_ema: true
-  scheduler: ddim          # ddim | ddpm
+  scheduler: ddim          # ddim | ddpm | dpmsolver++ | unipc
   num_inference_steps: 10
+  precision: fp32          # bf16: weights in bfloat16, fast on CPUs with AMX (bench/inference.py --precision bf16)
   device: cpu
 
 rollout:

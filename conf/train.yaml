@@ -73,7 +73,7 @@ training:
   lr_scheduler: cosine
   lr_warmup_steps: ${optimizer.lr_warmup_steps}
   grad_clip_norm: 1.0            # null: no clipping
-  amp: false                     # bf16 autocast, CUDA only
+  amp: false                     # bf16 autocast on the training device; on a CPU only with AMX/AVX512-BF16 (bench/train_step.py)
   use_ema: true
   val_every: 1                   # epochs
   val_mse_batches: 1             # batches of val action MSE (predict_action vs. ground truth)

@@ -9,8 +9,8 @@ from torchvision.models import resnet18
 from diffusion_framework.common.checkpoint import copy_checkpoint, load_checkpoint, save_checkpoint
 from diffusion_framework.model.ema import EMA
 from diffusion_framework.model.encoders import Crop, ObsEncoder, SpatialSoftmax
-from diffusion_framework.model.transformer import TransformerDenoiser
-from diffusion_framework.model.unet1d import ConditionalUnet1D
+from diffusion_framework.model.transformer import DecoderLayer, TransformerDenoiser
+from diffusion_framework.model.unet1d import ConditionalUnet1D, WindowConv1d
 
 SHAPE_META = {
     "obs": {
@@ -142,6 +142,53 @@ def test_denoiser_shapes_and_conditioning(make):
     assert torch.allclose(net(x, 5, cond)[1], out[1], atol=1e-5)  # scalar timestep broadcasts
     assert not torch.allclose(net(x, 50, cond), net(x, 5, cond))  # the step matters
     assert not torch.allclose(net(x, 5, cond + 1), net(x, 5, cond))  # the observation matters
+
+
+@pytest.mark.parametrize("make", [
+    lambda: ConditionalUnet1D(10, 20, horizon=8, n_obs_steps=2, down_dims=(16, 32), step_embed_dim=16),
+    lambda: TransformerDenoiser(10, 20, horizon=8, n_obs_steps=2, n_layers=2, n_heads=2, width=32),
+])
+def test_denoise_with_a_prepared_condition_equals_forward(make):
+    """Sampling prepares the observations' part once per chunk; per step it must give forward's result."""
+    torch.manual_seed(0)
+    net = make().eval()
+    x, cond = torch.randn(3, 8, 10), torch.randn(3, 2, 20)
+    condition = net.prepare_condition(cond)
+    for t in (torch.tensor(7), torch.tensor([0, 5, 99]), 42):
+        assert torch.allclose(net.denoise(x, t, condition), net(x, t, cond), atol=1e-5)
+
+
+@pytest.mark.parametrize("c_in,c_out,k,stride,pad,length", [(6, 8, 5, 1, 2, 8), (8, 8, 3, 2, 1, 8), (8, 3, 1, 1, 0, 4),
+                                                            (4, 4, 3, 2, 1, 7)])
+def test_window_conv1d_matches_conv1d_values_and_gradients(c_in, c_out, k, stride, pad, length):
+    torch.manual_seed(0)
+    reference = nn.Conv1d(c_in, c_out, k, stride=stride, padding=pad)
+    conv = WindowConv1d(c_in, c_out, k, stride=stride, padding=pad)
+    conv.load_state_dict(reference.state_dict())
+    x = torch.randn(3, c_in, length, requires_grad=True)
+    want, got = reference(x), conv(x)
+    assert got.shape == want.shape and torch.allclose(got, want, atol=1e-5)
+    g_want = torch.autograd.grad(want.square().sum(), [x, *reference.parameters()])
+    g_got = torch.autograd.grad(got.square().sum(), [x, *conv.parameters()])
+    assert all(torch.allclose(a, b, atol=1e-4) for a, b in zip(g_got, g_want))
+    with pytest.raises(ValueError, match="groups=1"):
+        WindowConv1d(4, 4, 3, groups=2)
+
+
+@pytest.mark.parametrize("train", [False, True])
+def test_decoder_layer_matches_the_library_layer(train):
+    """DecoderLayer is nn.TransformerDecoderLayer's computation with the same parameters (dropout 0 in training)."""
+    torch.manual_seed(0)
+    reference = nn.TransformerDecoderLayer(16, 2, 64, 0.0, "gelu", batch_first=True, norm_first=True)
+    layer = DecoderLayer(16, 2, 64, 0.0, "gelu", batch_first=True, norm_first=True)
+    layer.load_state_dict(reference.state_dict())
+    reference.train(train), layer.train(train)
+    x, memory = torch.randn(3, 6, 16), torch.randn(3, 4, 16)
+    blocked = torch.arange(6)[None, :] > torch.arange(6)[:, None]
+    memory_blocked = torch.rand(6, 4) > 0.5
+    memory_blocked[:, 0] = False  # every token sees at least one memory token
+    want = reference(x, memory, tgt_mask=blocked, memory_mask=memory_blocked)
+    assert torch.allclose(layer(x, memory, ~blocked, ~memory_blocked), want, atol=1e-5)
 
 
 def test_unet_rejects_bad_horizon():

@@ -71,16 +71,45 @@ def test_uint8_images_are_scaled_like_float_images():
     assert not torch.equal(policy.encode_obs(as_uint8), policy.encode_obs({**as_uint8, "camera_0": as_uint8["camera_0"].float()}))
 
 
-@pytest.mark.parametrize("kind,steps", [("ddpm", 100), ("ddim", 16), ("ddim", 10), ("ddpm", 5)])
+SCHEDULER_CLASSES = {"ddpm": "DDPMScheduler", "ddim": "DDIMScheduler", "dpmsolver++": "DPMSolverMultistepScheduler",
+                     "unipc": "UniPCMultistepScheduler"}
+
+
+@pytest.mark.parametrize("kind,steps", [("ddpm", 100), ("ddim", 16), ("ddim", 10), ("ddpm", 5), ("dpmsolver++", 5),
+                                        ("unipc", 5)])
 def test_noise_scheduler_choice_and_single_encoder_pass(kind, steps):
     policy, _ = make_policy()
     policy.eval().set_noise_scheduler(kind, steps)
-    calls = {"encoder": 0, "denoiser": 0}
+    calls = {"encoder": 0, "prepare_condition": 0, "denoise": 0}
     policy.encoder.register_forward_hook(lambda *a: calls.__setitem__("encoder", calls["encoder"] + 1))
-    policy.denoiser.register_forward_hook(lambda *a: calls.__setitem__("denoiser", calls["denoiser"] + 1))
-    policy.predict_action(obs_batch())
-    assert calls == {"encoder": 1, "denoiser": steps}
-    assert type(policy.inference_scheduler).__name__ == {"ddpm": "DDPMScheduler", "ddim": "DDIMScheduler"}[kind]
+    for name in ("prepare_condition", "denoise"):
+        method = getattr(policy.denoiser, name)
+        setattr(policy.denoiser, name, lambda *a, _m=method, _n=name: (calls.__setitem__(_n, calls[_n] + 1), _m(*a))[1])
+    for _ in range(2):  # a multistep sampler starts afresh for every chunk
+        out = policy.predict_action(obs_batch())
+        assert torch.isfinite(out["action_pred"]).all()
+    assert calls == {"encoder": 2, "prepare_condition": 2, "denoise": 2 * steps}
+    assert type(policy.inference_scheduler).__name__ == SCHEDULER_CLASSES[kind]
+
+
+@pytest.mark.parametrize("denoiser", ["transformer", "unet"])
+def test_bf16_inference_stays_close_to_fp32(denoiser):
+    """bf16 inference changes the arithmetic, not the policy: the same noise gives nearly the same chunk."""
+    policy, _ = make_policy(denoiser)
+    policy.eval().set_noise_scheduler("ddim", 4)
+    obs = obs_batch()
+    want = policy.predict_action(obs, generator=torch.Generator().manual_seed(3))["action_pred"]
+    policy.set_precision("bf16")
+    assert next(policy.denoiser.parameters()).dtype == torch.bfloat16
+    got = policy.predict_action(obs, generator=torch.Generator().manual_seed(3))["action_pred"]
+    assert got.dtype == torch.float32 and got.shape == want.shape
+    assert torch.allclose(got[..., :3], want[..., :3], atol=0.02)  # positions (m)
+    pwm_error = (got[..., 6] - want[..., 6]).abs()  # gripper PWM, in 200..1000
+    assert pwm_error.mean() < 8.0 and pwm_error.max() < 25.0
+    with pytest.raises(ValueError, match="bf16 already"):
+        policy.set_precision("fp32")
+    with pytest.raises(ValueError, match="precision='fp16'"):
+        policy.set_precision("fp16")
 
 
 def test_bad_arguments_are_clear_errors():

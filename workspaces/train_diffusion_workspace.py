@@ -12,6 +12,7 @@ import torch
 from diffusers.optimization import get_scheduler
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf, open_dict
+from torch.profiler import record_function
 from torch.utils.data import DataLoader
 from tqdm.auto import tqdm
 
@@ -93,7 +94,10 @@ class TrainDiffusionWorkspace(BaseWorkspace):
             fused=bool(cfg.optimizer.fused))
         self.loader_generator = torch.Generator()
         self.lr_scheduler = None  # needs the number of batches per epoch; built in run()
-        self.amp = bool(cfg.training.amp) and self.device.type == "cuda"
+        self.amp = bool(cfg.training.amp)
+        if self.amp and self.device.type == "cpu" and not torch.ops.mkldnn._is_mkldnn_bf16_supported():
+            log.warning("training.amp=true on a CPU without native bf16 (AVX512-BF16 or AMX): bf16 is emulated "
+                        "and slower than fp32 here")
 
     @property
     def eval_policy(self) -> DiffusionPolicy:
@@ -171,17 +175,22 @@ class TrainDiffusionWorkspace(BaseWorkspace):
 
     # --- loop -----------------------------------------------------------------------------
     def train_step(self, batch: dict) -> float:
-        with torch.autocast("cuda", dtype=torch.bfloat16, enabled=self.amp):
+        """One gradient step; its parts are labelled for torch.profiler (bench/train_step.py --profile)."""
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.amp):
             loss = self.model.compute_loss(to_device(batch, self.device))
-        loss.backward()
+        with record_function("backward"):
+            loss.backward()
         if self.cfg.training.grad_clip_norm:
-            torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.training.grad_clip_norm, foreach=True)
-        self.optimizer.step()
-        self.optimizer.zero_grad(set_to_none=True)
-        if self.lr_scheduler is not None:  # None only outside run() (benchmarks)
-            self.lr_scheduler.step()
+            with record_function("clip"):
+                torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.training.grad_clip_norm, foreach=True)
+        with record_function("optimizer"):
+            self.optimizer.step()
+            self.optimizer.zero_grad(set_to_none=True)
+            if self.lr_scheduler is not None:  # None only outside run() (benchmarks)
+                self.lr_scheduler.step()
         if self.ema is not None:
-            self.ema.step(self.model)
+            with record_function("ema"):
+                self.ema.step(self.model)
         self.global_step += 1
         return loss.item()
 
@@ -194,7 +203,7 @@ class TrainDiffusionWorkspace(BaseWorkspace):
         losses, errors = [], {"val_action_mse": [], "val_position_error_m": [], "val_gripper_error_pwm": []}
         for i, batch in enumerate(loader):
             batch = to_device(batch, self.device)
-            with torch.autocast("cuda", dtype=torch.bfloat16, enabled=self.amp):
+            with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.amp):
                 losses.append(policy.compute_loss(batch).item())
                 if i < self.cfg.training.val_mse_batches:
                     diff = policy.predict_action(batch["obs"])["action_pred"].float() - batch["action"]

@@ -157,6 +157,7 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     def load(path: str):
         policy, policy_cfg = load_policy(path, use_ema=bool(pcfg.use_ema), device=str(pcfg.device))
         policy.set_noise_scheduler(str(pcfg.scheduler), int(pcfg.num_inference_steps))
+        policy.set_precision(str(pcfg.precision))
         return policy, policy_cfg
 
     episodes_path = os.path.join(eval_dir, "rollouts.zarr") if cfg.rollout.record_video else None
@@ -188,7 +189,8 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
                                        seed=int(cfg.seed), **sweep)
     info = {"run_dir": str(cfg.run_dir), **run_description(_plain(train_cfg)), "evaluators": evaluators,
             "ballot": str(cfg.ballot.kind), "n_trials": int(cfg.n_trials), "cases": cases,
-            "policy": f"{'EMA' if pcfg.use_ema else 'raw'} weights, {pcfg.scheduler} {pcfg.num_inference_steps} steps",
+            "policy": f"{'EMA' if pcfg.use_ema else 'raw'} weights, {pcfg.scheduler} {pcfg.num_inference_steps} steps, "
+                      f"{pcfg.precision}",
             "time_limit_s": rollout.time_limit_s,
             **({"heldout_trials": heldout_trials} if heldout_trials else {}),
             **({"layouts": layouts} if layouts else {})}

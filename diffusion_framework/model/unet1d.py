@@ -1,9 +1,15 @@
-"""1-D temporal UNet denoiser with FiLM conditioning on the diffusion step and the observations."""
+"""1-D temporal UNet denoiser with FiLM conditioning on the diffusion step and the observations.
+
+Its convolutions are computed as matrix products over unfolded windows (`WindowConv1d`, the same
+parameters as `nn.Conv1d`), and the observations' share of every FiLM layer is computed once per
+chunk (`prepare_condition`) rather than once per sampling step.
+"""
 from __future__ import annotations
 
 import math
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 
@@ -31,29 +37,64 @@ def timestep_tensor(timestep: torch.Tensor | int, batch: int, device: torch.devi
     return t.expand(batch)
 
 
+class WindowConv1d(nn.Conv1d):
+    """`nn.Conv1d` (same parameters and state dict) computed as one matrix product of the unfolded
+    input windows with the flattened kernel. On a CPU this is faster than PyTorch's conv1d, whose
+    backward and batch-1 forward take slow, non-oneDNN paths (bench/train_step.py --profile)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        if self.groups != 1 or self.dilation != (1,) or self.padding_mode != "zeros" or isinstance(self.padding, str):
+            raise ValueError("WindowConv1d supports groups=1, dilation=1 and numeric zero padding only")
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        (k,), (stride,), (pad,) = self.kernel_size, self.stride, self.padding
+        windows = F.pad(x, (pad, pad)).unfold(2, k, stride)  # (B, C, L_out, k)
+        b, c, length = windows.shape[:3]
+        rows = windows.transpose(1, 2).reshape(b * length, c * k)
+        weight = self.weight.reshape(self.out_channels, c * k).t()
+        y = rows @ weight if self.bias is None else torch.addmm(self.bias, rows, weight)
+        return y.view(b, length, self.out_channels).transpose(1, 2)
+
+
 class ConvBlock(nn.Sequential):
     """Conv1d -> GroupNorm -> Mish."""
 
     def __init__(self, c_in: int, c_out: int, kernel_size: int, n_groups: int):
         super().__init__(
-            nn.Conv1d(c_in, c_out, kernel_size, padding=kernel_size // 2),
+            WindowConv1d(c_in, c_out, kernel_size, padding=kernel_size // 2),
             nn.GroupNorm(n_groups, c_out),
             nn.Mish(),
         )
 
 
 class FiLMResBlock(nn.Module):
-    """Two conv blocks; the condition predicts a per-channel scale and bias between them."""
+    """Two conv blocks; the condition predicts a per-channel scale and bias between them.
 
-    def __init__(self, c_in: int, c_out: int, cond_dim: int, kernel_size: int, n_groups: int):
+    The condition is [diffusion-step embedding, observation features]. Its FiLM layer is linear
+    after the Mish, so it splits into a step term and an observation term (`step_film`,
+    `obs_film`); sampling computes the observation term once for all the steps of a chunk.
+    """
+
+    def __init__(self, c_in: int, c_out: int, cond_dim: int, kernel_size: int, n_groups: int, step_dim: int):
         super().__init__()
         self.block1 = ConvBlock(c_in, c_out, kernel_size, n_groups)
         self.block2 = ConvBlock(c_out, c_out, kernel_size, n_groups)
         self.film = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, 2 * c_out))
-        self.skip = nn.Conv1d(c_in, c_out, 1) if c_in != c_out else nn.Identity()
+        self.skip = WindowConv1d(c_in, c_out, 1) if c_in != c_out else nn.Identity()
+        self.step_dim = step_dim
 
-    def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
-        scale, bias = self.film(cond).unsqueeze(-1).chunk(2, dim=1)
+    def step_film(self, step: torch.Tensor) -> torch.Tensor:
+        """(B | 1, step_dim) step embedding -> its share of the FiLM parameters (B | 1, 2 * c_out)."""
+        return F.linear(self.film[0](step), self.film[1].weight[:, : self.step_dim])
+
+    def obs_film(self, obs: torch.Tensor) -> torch.Tensor:
+        """(B, cond_dim - step_dim) flattened observation features -> their share, bias included."""
+        return F.linear(self.film[0](obs), self.film[1].weight[:, self.step_dim :], self.film[1].bias)
+
+    def forward(self, x: torch.Tensor, film: torch.Tensor) -> torch.Tensor:
+        """x (B, c_in, T), film (B | 1, 2 * c_out) FiLM parameters -> (B, c_out, T)."""
+        scale, bias = film.unsqueeze(-1).chunk(2, dim=1)
         h = self.block1(x) * (1 + scale) + bias
         return self.block2(h) + self.skip(x)
 
@@ -96,12 +137,12 @@ class ConditionalUnet1D(nn.Module):
         dims = [input_dim] + down_dims
 
         def block(c_in: int, c_out: int) -> FiLMResBlock:
-            return FiLMResBlock(c_in, c_out, global_dim, kernel_size, n_groups)
+            return FiLMResBlock(c_in, c_out, global_dim, kernel_size, n_groups, step_embed_dim)
 
         self.down = nn.ModuleList()
         for i, (c_in, c_out) in enumerate(zip(dims[:-1], dims[1:])):
             last = i == len(down_dims) - 1
-            resample = nn.Identity() if last else nn.Conv1d(c_out, c_out, 3, stride=2, padding=1)
+            resample = nn.Identity() if last else WindowConv1d(c_out, c_out, 3, stride=2, padding=1)
             self.down.append(nn.ModuleList([block(c_in, c_out), block(c_out, c_out), resample]))
         self.mid = nn.ModuleList([block(down_dims[-1], down_dims[-1]), block(down_dims[-1], down_dims[-1])])
         self.up = nn.ModuleList()
@@ -114,22 +155,44 @@ class ConditionalUnet1D(nn.Module):
         # The deepest level is not downsampled, so the first up block runs at its resolution
         # and the last one brings the trajectory back to `horizon`.
         self.final = nn.Sequential(ConvBlock(down_dims[0], down_dims[0], kernel_size, n_groups),
-                                   nn.Conv1d(down_dims[0], input_dim, 1))
+                                   WindowConv1d(down_dims[0], input_dim, 1))
+
+    def blocks(self) -> list[FiLMResBlock]:
+        """The residual blocks in the order they run."""
+        down = [b for level in self.down for b in level[:2]]
+        up = [b for level in self.up for b in level[:2]]
+        return down + list(self.mid) + up
 
     def forward(self, sample: torch.Tensor, timestep: torch.Tensor | int, cond: torch.Tensor) -> torch.Tensor:
-        """sample (B, T, Da), timestep scalar or (B,), cond (B, To, Dc) -> (B, T, Da)."""
+        """sample (B, T, Da), timestep scalar or (B,), cond (B, To, Dc) -> (B, T, Da). Training's path:
+        each block's FiLM layer sees [step embedding, observations] in one product."""
         b = sample.shape[0]
-        t = timestep_tensor(timestep, b, sample.device)
-        g = torch.cat([self.step_embed(t), cond.reshape(b, -1)], dim=-1)
+        g = torch.cat([self.step_embed(timestep_tensor(timestep, b, sample.device)), cond.reshape(b, -1)], dim=-1)
+        return self._run(sample, [block.film(g) for block in self.blocks()])
+
+    def prepare_condition(self, cond: torch.Tensor) -> list[torch.Tensor]:
+        """cond (B, To, Dc) -> the observations' FiLM term of every block. It does not depend on the
+        diffusion step, so sampling computes it once per chunk and calls `denoise` with it."""
+        obs = cond.reshape(cond.shape[0], -1)
+        return [block.obs_film(obs) for block in self.blocks()]
+
+    def denoise(self, sample: torch.Tensor, timestep: torch.Tensor | int, condition: list[torch.Tensor]) -> torch.Tensor:
+        """`forward` with the observations' FiLM terms from `prepare_condition`; the same result."""
+        step = self.step_embed(torch.as_tensor(timestep, device=sample.device).reshape(-1))  # (B | 1, dim)
+        return self._run(sample, [block.step_film(step) + obs for block, obs in zip(self.blocks(), condition)])
+
+    def _run(self, sample: torch.Tensor, films: list[torch.Tensor]) -> torch.Tensor:
+        """The UNet over (B, T, Da) with every block's FiLM parameters given, in `blocks()` order."""
+        films = iter(films)
         x = sample.transpose(1, 2)
         skips = []
         for block1, block2, downsample in self.down:
-            x = block2(block1(x, g), g)
+            x = block2(block1(x, next(films)), next(films))
             skips.append(x)
             x = downsample(x)
         for block in self.mid:
-            x = block(x, g)
+            x = block(x, next(films))
         for (block1, block2, upsample), skip in zip(self.up, reversed(skips[1:])):
-            x = block2(block1(torch.cat([x, skip], dim=1), g), g)
+            x = block2(block1(torch.cat([x, skip], dim=1), next(films)), next(films))
             x = upsample(x)
         return self.final(x).transpose(1, 2)

@@ -10,13 +10,15 @@ their (often tiny) ranges to [-1, 1], as Diffusion Policy does.
 """
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable, Mapping
 
 import numpy as np
 import torch
 import torch.nn.functional as F
-from diffusers import DDIMScheduler, DDPMScheduler
+from diffusers import DDIMScheduler, DDPMScheduler, DPMSolverMultistepScheduler, UniPCMultistepScheduler
 from torch import nn
+from torch.profiler import record_function
 
 from diffusion_framework.data.normalizer import LinearNormalizer
 from diffusion_framework.data.obs import images_to_float
@@ -24,7 +26,8 @@ from diffusion_framework.data.rotation import pose9d_to_pose, pose_to_pose9d
 from diffusion_framework.model.encoders import ObsEncoder
 
 POSE_KEY = "robot_eef_pose"
-SCHEDULERS = {"ddpm": DDPMScheduler, "ddim": DDIMScheduler}
+SCHEDULERS = {"ddpm": DDPMScheduler, "ddim": DDIMScheduler, "dpmsolver++": DPMSolverMultistepScheduler,
+              "unipc": UniPCMultistepScheduler}
 ROTATION_6D_DIMS = slice(3, 9)  # of the 10-D learning pose: xyz, 6-D rotation, PWM
 
 
@@ -96,6 +99,7 @@ class DiffusionPolicy(nn.Module):
         self.normalizer = LinearNormalizer()
         self.noise_scheduler = noise_scheduler
         self.set_noise_scheduler(inference_scheduler, num_inference_steps)
+        self.precision = "fp32"
 
     @property
     def learning_action_dim(self) -> int:
@@ -173,8 +177,14 @@ class DiffusionPolicy(nn.Module):
 
     # --- training -------------------------------------------------------------------------
     def compute_loss(self, batch: Mapping) -> torch.Tensor:
-        """Denoising loss on a batch {"obs": {...}, "action": (B, horizon, action_dim)} (RAW)."""
-        cond = self.encode_obs(batch["obs"])
+        """Denoising loss on a batch {"obs": {...}, "action": (B, horizon, action_dim)} (RAW).
+        Its parts are labelled for torch.profiler (bench/train_step.py --profile)."""
+        with record_function("encoder"):
+            cond = self.encode_obs(batch["obs"])
+        with record_function("loss"):
+            return self._denoising_loss(cond, batch)
+
+    def _denoising_loss(self, cond: torch.Tensor, batch: Mapping) -> torch.Tensor:
         action = torch.as_tensor(batch["action"], dtype=torch.float32, device=self.device)
         if action.shape[1:] != (self.horizon, self.action_dim):
             raise ValueError(
@@ -185,7 +195,8 @@ class DiffusionPolicy(nn.Module):
         sched = self.noise_scheduler
         t = torch.randint(0, sched.config.num_train_timesteps, (x0.shape[0],), device=x0.device)
         noisy = sched.add_noise(x0, noise, t)
-        pred = self.denoiser(noisy, t, cond)
+        with record_function("denoiser"):
+            pred = self.denoiser(noisy, t, cond)
         kind = sched.config.prediction_type
         if kind == "epsilon":
             target = noise
@@ -199,7 +210,7 @@ class DiffusionPolicy(nn.Module):
 
     # --- inference ------------------------------------------------------------------------
     def set_noise_scheduler(self, kind: str = "ddim", num_inference_steps: int = 10) -> None:
-        """Choose the sampler used by `predict_action`: DDPM or DDIM with any step count."""
+        """Choose the sampler used by `predict_action` (one of SCHEDULERS) and its number of steps."""
         if kind not in SCHEDULERS:
             raise ValueError(f"noise scheduler kind={kind!r}; expected one of {sorted(SCHEDULERS)}")
         n_train = self.noise_scheduler.config.num_train_timesteps
@@ -210,23 +221,51 @@ class DiffusionPolicy(nn.Module):
         self.inference_kind, self.num_inference_steps = kind, int(num_inference_steps)
         self.inference_scheduler = scheduler
 
-    @torch.no_grad()
+    def set_precision(self, precision: str) -> None:
+        """The arithmetic of `predict_action`: "fp32", or "bf16" (the encoder's and denoiser's weights
+        stored in bfloat16 and run under autocast; the normaliser and the sampler stay fp32). For
+        inference only, and one way: a bf16 policy is not trained further. Fast only on CPUs with
+        AMX or AVX512-BF16 and on GPUs (bench/inference.py --precision bf16)."""
+        if precision not in ("fp32", "bf16"):
+            raise ValueError(f"policy precision={precision!r}; expected 'fp32' or 'bf16'")
+        if self.precision == "bf16" and precision == "fp32":
+            raise ValueError("this policy's weights are bf16 already; load it again for fp32")
+        if precision == "bf16":
+            self.encoder.to(torch.bfloat16)
+            self.denoiser.to(torch.bfloat16)
+        self.precision = precision
+
+    @torch.inference_mode()
     def predict_action(self, obs: Mapping, generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
         """RAW obs (B, To, ...) -> {"action": (B, n_action_steps, 7), "action_pred": (B, horizon, 7)}.
 
         Index k of "action" is meant for the control step after obs step To-1+k, i.e. the
-        first action is for the next step. The encoder runs once; only the denoiser loops.
+        first action is for the next step. The encoder and the denoiser's observation-dependent
+        part run once; only the rest of the denoiser loops.
         """
-        cond = self.encode_obs(obs)
-        shape = (cond.shape[0], self.horizon, self.learning_action_dim)
-        trajectory = torch.randn(shape, generator=generator, device=self.device)
-        sched = self.inference_scheduler
-        for t in sched.timesteps:
-            model_output = self.denoiser(trajectory, t.to(self.device), cond)
-            trajectory = sched.step(model_output.float(), t, trajectory, generator=generator).prev_sample
-        action_pred = self.normalizer["action"].unnormalize(trajectory)
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.precision == "bf16"):
+            action_pred = self._sample(obs, generator).float()
+        action_pred = self.normalizer["action"].unnormalize(action_pred)
         if self.rotation_6d:
             action_pred = learning_to_pose_pwm(action_pred)
         action_pred = self._actions_from_frame(action_pred, obs)
         start = self.n_obs_steps - 1
         return {"action": action_pred[:, start : start + self.n_action_steps], "action_pred": action_pred}
+
+    def _sample(self, obs: Mapping, generator: torch.Generator | None) -> torch.Tensor:
+        """The sampler's loop: a normalised trajectory (B, horizon, learning_action_dim)."""
+        with record_function("encoder"):  # the parts are labelled for bench/inference.py --profile
+            cond = self.encode_obs(obs)
+        with record_function("condition"):
+            condition = self.denoiser.prepare_condition(cond)
+        shape = (cond.shape[0], self.horizon, self.learning_action_dim)
+        trajectory = torch.randn(shape, generator=generator, device=self.device)
+        sched = self.inference_scheduler
+        sched.set_timesteps(self.num_inference_steps)  # multistep samplers keep state within one chunk
+        stochastic = {"generator": generator} if "generator" in inspect.signature(sched.step).parameters else {}
+        for t in sched.timesteps:
+            with record_function("denoiser step"):
+                model_output = self.denoiser.denoise(trajectory, t.to(self.device), condition)
+            with record_function("sampler step"):
+                trajectory = sched.step(model_output.float(), t, trajectory, **stochastic).prev_sample
+        return trajectory
