@@ -220,6 +220,7 @@ class DiffusionPolicy(nn.Module):
         scheduler.set_timesteps(int(num_inference_steps))
         self.inference_kind, self.num_inference_steps = kind, int(num_inference_steps)
         self.inference_scheduler = scheduler
+        self._sampler_takes_generator = "generator" in inspect.signature(scheduler.step).parameters
 
     def set_precision(self, precision: str) -> None:
         """The arithmetic of `predict_action`: "fp32", or "bf16" (the encoder's and denoiser's weights
@@ -262,10 +263,10 @@ class DiffusionPolicy(nn.Module):
         trajectory = torch.randn(shape, generator=generator, device=self.device)
         sched = self.inference_scheduler
         sched.set_timesteps(self.num_inference_steps)  # multistep samplers keep state within one chunk
-        stochastic = {"generator": generator} if "generator" in inspect.signature(sched.step).parameters else {}
+        noise = {"generator": generator} if self._sampler_takes_generator else {}
         for t in sched.timesteps:
             with record_function("denoiser step"):
                 model_output = self.denoiser.denoise(trajectory, t.to(self.device), condition)
             with record_function("sampler step"):
-                trajectory = sched.step(model_output.float(), t, trajectory, **stochastic).prev_sample
+                trajectory = sched.step(model_output.float(), t, trajectory, **noise).prev_sample
         return trajectory
