@@ -79,6 +79,13 @@ def test_shared_encoder_has_one_backbone():
     assert len(per_camera.backbones) == 2 and len(shared.backbones) == 1
     assert shared.out_dim == per_camera.out_dim
     assert shared(obs_batch()).shape == (2, 2, shared.out_dim)
+    # all cameras go through the one backbone in one call; each keeps its own slot of the features
+    obs = obs_batch()
+    swapped = {**obs, "camera_0": obs["camera_1"], "camera_1": obs["camera_0"]}
+    out, out_swapped, f = shared.eval()(obs), shared(swapped), shared.feature_dim
+    assert torch.allclose(out[..., :f], out_swapped[..., f : 2 * f], atol=1e-5)
+    assert torch.allclose(out[..., f : 2 * f], out_swapped[..., :f], atol=1e-5)
+    assert not torch.allclose(out[..., :f], out[..., f : 2 * f])
 
 
 def test_feature_projection():

@@ -247,14 +247,15 @@ class ObsEncoder(nn.Module):
         if missing:
             raise KeyError(f"observation lacks keys {missing}; has {sorted(obs)}")
         b, to = obs[(self.rgb_keys + self.low_dim_keys)[0]].shape[:2]
-        features = []
-        for i, key in enumerate(self.rgb_keys):
-            x = obs[key]
-            self._check(key, x)
-            x = self.crop(x.reshape(b * to, *x.shape[2:]))
-            if self.imagenet_norm:
-                x = (x - self.mean) / self.std
-            j = 0 if self.share_rgb_model else i
-            features.append(self.projections[j](self.backbones[j](x)).reshape(b, to, -1))
+        images = []
+        for key in self.rgb_keys:
+            self._check(key, obs[key])
+            x = self.crop(obs[key].reshape(b * to, *obs[key].shape[2:]))
+            images.append((x - self.mean) / self.std if self.imagenet_norm else x)
+        if self.share_rgb_model:  # one backbone: all cameras in one batched call
+            per_camera = self.projections[0](self.backbones[0](torch.cat(images))).chunk(len(images))
+        else:
+            per_camera = [proj(net(x)) for proj, net, x in zip(self.projections, self.backbones, images)]
+        features = [f.reshape(b, to, -1) for f in per_camera]
         features.extend(obs[k].reshape(b, to, -1) for k in self.low_dim_keys)
         return torch.cat(features, dim=-1)
