@@ -165,14 +165,15 @@ def test_denoise_with_a_prepared_condition_equals_forward(make):
         assert torch.allclose(net.denoise(x, t, condition), net(x, t, cond), atol=1e-5)
 
 
-@pytest.mark.parametrize("c_in,c_out,k,stride,pad,length", [(6, 8, 5, 1, 2, 8), (8, 8, 3, 2, 1, 8), (8, 3, 1, 1, 0, 4),
+@pytest.mark.parametrize("batch", [1, 4])  # 1: the window product (rows <= out channels); 4: conv1d's own path
+@pytest.mark.parametrize("c_in,c_out,k,stride,pad,length", [(6, 8, 5, 1, 2, 8), (8, 8, 3, 2, 1, 8), (8, 16, 1, 1, 0, 4),
                                                             (4, 4, 3, 2, 1, 7)])
-def test_window_conv1d_matches_conv1d_values_and_gradients(c_in, c_out, k, stride, pad, length):
+def test_window_conv1d_matches_conv1d_values_and_gradients(c_in, c_out, k, stride, pad, length, batch):
     torch.manual_seed(0)
     reference = nn.Conv1d(c_in, c_out, k, stride=stride, padding=pad)
     conv = WindowConv1d(c_in, c_out, k, stride=stride, padding=pad)
     conv.load_state_dict(reference.state_dict())
-    x = torch.randn(3, c_in, length, requires_grad=True)
+    x = torch.randn(batch, c_in, length, requires_grad=True)
     want, got = reference(x), conv(x)
     assert got.shape == want.shape and torch.allclose(got, want, atol=1e-5)
     g_want = torch.autograd.grad(want.square().sum(), [x, *reference.parameters()])

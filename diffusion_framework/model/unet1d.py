@@ -38,9 +38,11 @@ def timestep_tensor(timestep: torch.Tensor | int, batch: int, device: torch.devi
 
 
 class WindowConv1d(nn.Conv1d):
-    """`nn.Conv1d` (same parameters and state dict) computed as one matrix product of the unfolded
-    input windows with the flattened kernel. On a CPU this is faster than PyTorch's conv1d, whose
-    backward and batch-1 forward take slow, non-oneDNN paths (bench/train_step.py --profile)."""
+    """`nn.Conv1d` (same parameters and state dict) computed, where the weight outweighs the input,
+    as one matrix product of the unfolded input windows with the flattened kernel. On a CPU that is
+    up to 1.9x faster than PyTorch's conv1d, whose backward and batch-1 forward take slow paths;
+    with more output rows (batch x length) than output channels conv1d wins, so it is used there
+    (bench/denoiser.py)."""
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
@@ -51,6 +53,8 @@ class WindowConv1d(nn.Conv1d):
         (k,), (stride,), (pad,) = self.kernel_size, self.stride, self.padding
         windows = F.pad(x, (pad, pad)).unfold(2, k, stride)  # (B, C, L_out, k)
         b, c, length = windows.shape[:3]
+        if b * length > self.out_channels:
+            return super().forward(x)
         rows = windows.transpose(1, 2).reshape(b * length, c * k)
         weight = self.weight.reshape(self.out_channels, c * k).t()
         y = rows @ weight if self.bias is None else torch.addmm(self.bias, rows, weight)
