@@ -136,10 +136,13 @@ def test_pretrained_weights_from_local_file_only(tmp_path):
         ObsEncoder(SHAPE_META, (32, 32), backbone="resnet34", pretrained_path=str(path))
 
 
-@pytest.mark.parametrize("make", [
+SMALL_DENOISERS = [
     lambda: ConditionalUnet1D(10, 20, horizon=8, n_obs_steps=2, down_dims=(16, 32), step_embed_dim=16),
     lambda: TransformerDenoiser(10, 20, horizon=8, n_obs_steps=2, n_layers=2, n_heads=2, width=32),
-])
+]
+
+
+@pytest.mark.parametrize("make", SMALL_DENOISERS)
 def test_denoiser_shapes_and_conditioning(make):
     torch.manual_seed(0)
     net = make().eval()
@@ -151,10 +154,7 @@ def test_denoiser_shapes_and_conditioning(make):
     assert not torch.allclose(net(x, 5, cond + 1), net(x, 5, cond))  # the observation matters
 
 
-@pytest.mark.parametrize("make", [
-    lambda: ConditionalUnet1D(10, 20, horizon=8, n_obs_steps=2, down_dims=(16, 32), step_embed_dim=16),
-    lambda: TransformerDenoiser(10, 20, horizon=8, n_obs_steps=2, n_layers=2, n_heads=2, width=32),
-])
+@pytest.mark.parametrize("make", SMALL_DENOISERS)
 def test_denoise_with_a_prepared_condition_equals_forward(make):
     """Sampling prepares the observations' part once per chunk; per step it must give forward's result."""
     torch.manual_seed(0)
