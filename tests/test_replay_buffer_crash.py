@@ -58,7 +58,10 @@ def run_writer_until_killed(path, run: int, delay: float) -> list[str]:
     assert proc.stdout.readline().strip() == "ready", proc.stderr.read()
     time.sleep(delay)
     proc.kill()
-    out, err = proc.communicate()
+    # Read through the file objects, not communicate(): readline() may have buffered lines past
+    # "ready" ("begin add ..." of the first operation), and communicate() reads the raw pipes only.
+    out, err = proc.stdout.read(), proc.stderr.read()
+    proc.wait()
     assert proc.returncode == -9, f"writer ended by itself (rc {proc.returncode}): {err}"
     return out.splitlines()
 
