@@ -97,6 +97,7 @@ def main() -> None:
     if not archs or not samplers or not set(precisions) <= {"fp32", "bf16"}:
         parser.error(f"--arch/--sampler/--precision: expected one of {[arch_name(*a) for a in TABLE1]} / "
                      f"{[f'{k}-{s}' for k, s in SAMPLERS]} / fp32,bf16")
+    baseline_root = baseline.tree(args.baseline) if args.baseline else None  # exported once
     rows = []
     for encoder, denoiser in archs:
         for kind, steps in samplers:
@@ -106,7 +107,7 @@ def main() -> None:
                 for precision in precisions:
                     print(json.dumps(profile(**kwargs, precision=precision)), flush=True)
             elif args.baseline:
-                sides = {args.baseline: (baseline.tree(args.baseline), kwargs),
+                sides = {args.baseline: (baseline_root, kwargs),
                          **{f"current {p}": (baseline.REPO, {**kwargs, "precision": p}) for p in precisions}}
                 p50 = {name: [] for name in sides}
                 for _ in range(args.rounds):

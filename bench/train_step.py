@@ -112,6 +112,7 @@ def main() -> None:
     if args.demo:
         archs = [("resnet18", "unet")]
     setting = DEMO if args.demo else {"extra": [], "image_size": IMAGE_SIZE, "n_obs_steps": N_OBS_STEPS}
+    baseline_root = baseline.tree(args.baseline) if args.baseline else None  # exported once
     for encoder, denoiser in archs:
         kwargs = dict(encoder=encoder, denoiser=denoiser, batch_size=args.batch, steps=args.steps, **setting)
         label = arch_name(encoder, denoiser) + (" cpu_demo" if args.demo else "")
@@ -121,7 +122,7 @@ def main() -> None:
         if not (args.baseline or args.compare):
             print(json.dumps(measure(**kwargs)), flush=True)
             continue
-        sides = {args.baseline: (baseline.tree(args.baseline), kwargs)} if args.baseline else {}
+        sides = {args.baseline: (baseline_root, kwargs)} if args.baseline else {}
         sides["current"] = (baseline.REPO, kwargs)
         for override in args.compare:
             sides[override] = (baseline.REPO, {**kwargs, "extra": [*setting["extra"], override]})

@@ -51,10 +51,10 @@ class WindowConv1d(nn.Conv1d):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         (k,), (stride,), (pad,) = self.kernel_size, self.stride, self.padding
-        windows = F.pad(x, (pad, pad)).unfold(2, k, stride)  # (B, C, L_out, k)
-        b, c, length = windows.shape[:3]
+        b, c, length = x.shape[0], x.shape[1], (x.shape[2] + 2 * pad - k) // stride + 1
         if b * length > self.out_channels:
             return super().forward(x)
+        windows = F.pad(x, (pad, pad)).unfold(2, k, stride)  # (B, C, L_out, k)
         rows = windows.transpose(1, 2).reshape(b * length, c * k)
         weight = self.weight.reshape(self.out_channels, c * k).t()
         y = rows @ weight if self.bias is None else torch.addmm(self.bias, rows, weight)
