@@ -3,6 +3,8 @@
 #   python eval_real.py run_dir=<run> 'checkpoints=[<run>/checkpoints/epoch=0300.ckpt]' n_trials=10
 #   python eval_real.py env=real ballot=terminal run_dir=<run> 'evaluators=[ann,bob,cy,dee]'
 #   python eval_real.py env=sim run_dir=<run> heldout_trials=5 case_seed=1   # + held-out trials, other layouts
+#   python eval_real.py env=sim run_dir=<run> rollout.inference_s=measured env.latency.robot_action_s=0.1 \
+#     'env.cameras.latency_s={camera_0:0.1,camera_1:0.1}'      # as on hardware: latencies charged to the sim
 # Re-running the same command resumes after the last complete trial (held-out ones too).
 defaults:
   - env: sim
@@ -28,7 +30,12 @@ policy:
 
 rollout:
   time_limit_s: null       # default: the task's sim.time_limit_s
-  latency_s: 0.0           # added to every action's due time (obs_time + (k+1)/control_hz + latency)
+  latency_s: 0.0           # added to every action's due time: obs_time + (k+1)/control_hz + env.latency.robot_action_s + this
+  actions_per_inference: null   # observe + infer again once this many of a chunk's actions are due; the rest
+                                # keep running meanwhile until the new chunk replaces them (null: whole chunk)
+  inference_s: 0.0         # sim only: simulated seconds charged per inference (0: the clock stops while the
+                           # policy thinks; measured: its wall time), with env.latency.* and the cameras'
+                           # latency_s the sim shows what hardware would, dropped actions included
   record_video: true       # every trial as an episode of <eval_dir>/rollouts.zarr + an mp4 per camera
 
 stop_key: s                # key that ends a trial early (read only when stdin is a terminal); null: none

@@ -2,11 +2,12 @@
 from __future__ import annotations
 
 import os
+import time
 
 import numpy as np
 from hydra import compose, initialize_config_dir
 
-from diffusion_framework.common.clock import SimClock
+from diffusion_framework.common.clock import SimClock, WallClock
 from diffusion_framework.env import RobotEnv, TaskInfo
 from diffusion_framework.env.robots.base import GripperPWM, Robot, RobotState
 
@@ -32,6 +33,13 @@ class ManualTime:
         self.t = t
 
 
+class WallTime:
+    """Unix time, for a FakeArm driven by the env's control thread on the wall clock."""
+
+    def now(self) -> float:
+        return time.time()
+
+
 class FakeArm(Robot):
     """A hardware stand-in: reaches each commanded target at its time, records every call."""
 
@@ -40,7 +48,8 @@ class FakeArm(Robot):
         self.pose = np.asarray(pose, float)
         self.pwm = GripperPWM()
         self.gripper = 1000.0
-        self.commands: list[tuple[np.ndarray, float, float]] = []
+        self.commands: list[tuple[np.ndarray, float, float]] = []  # (target, pwm, at_time)
+        self.sent_at: list[float] = []  # when each command arrived
         self.stops = 0
         self.fail_on_command = fail_on_command
 
@@ -54,6 +63,7 @@ class FakeArm(Robot):
         if self.fail_on_command:
             raise ConnectionError("robot cable unplugged")
         self.commands.append((np.asarray(target_pose, float).copy(), float(gripper_pwm), float(at_time)))
+        self.sent_at.append(self.time.now())
         self.pose, self.gripper = np.asarray(target_pose, float).copy(), float(gripper_pwm)
 
     def stop(self) -> None:
@@ -63,12 +73,14 @@ class FakeArm(Robot):
         pass
 
 
-def make_fake_env(cameras=None, **kw):
-    """A RobotEnv over a FakeArm on hand-moved time; `cameras(time)` builds its cameras."""
-    t = ManualTime()
-    arm = FakeArm(t, **{k: kw.pop(k) for k in ("fail_on_command",) if k in kw})
+def make_fake_env(cameras=None, wall: bool = False, **kw):
+    """A RobotEnv over a FakeArm on hand-moved time, or (`wall`) on the wall clock with the env's
+    control thread as on hardware; `cameras(time)` builds its cameras."""
+    t = WallTime() if wall else ManualTime()
+    arm = FakeArm(t, **{k: kw.pop(k) for k in ("fail_on_command", "pose") if k in kw})
     cams = cameras(t) if cameras else {}
-    env = RobotEnv(arm, cams, SimClock(t.now, t.advance_to), task=TaskInfo("fake", 3, 5.0), **kw)
+    clock = WallClock() if wall else SimClock(t.now, t.advance_to)
+    env = RobotEnv(arm, cams, clock, task=TaskInfo("fake", 3, 5.0), control_thread=wall, **kw)
     return env, arm, t
 
 

@@ -32,7 +32,7 @@ def test_actions_run_at_their_timestamps():
     env.reset()
     acts, ts = ramp(env, 4)
     counts = env.exec_actions(acts, ts)
-    assert counts == {"executed": 4, "dropped_stale": 0, "dropped_horizon": 0, "rejected_nonfinite": 0}
+    assert counts == {"executed": 4, "dropped_stale": 0, "dropped_horizon": 0, "rejected_nonfinite": 0, "superseded": 0}
     np.testing.assert_allclose([c[2] for c in arm.commands], ts)
     assert t.now() == pytest.approx(ts[-1])
     np.testing.assert_allclose(arm.pose[0], 0.04)
@@ -44,7 +44,7 @@ def test_stale_and_beyond_horizon_actions_are_dropped_and_accumulated():
     t.t = 2.0
     acts = np.tile(np.r_[env.robot_state().eef_pose, 1500.0], (4, 1))
     counts = env.exec_actions(acts, np.array([1.5, 2.0, 2.1, 3.5]))
-    assert counts == {"executed": 1, "dropped_stale": 2, "dropped_horizon": 1, "rejected_nonfinite": 0}
+    assert counts == {"executed": 1, "dropped_stale": 2, "dropped_horizon": 1, "rejected_nonfinite": 0, "superseded": 0}
     env.exec_actions(acts[:1], np.array([0.0]))
     assert env.stats.counts.dropped_stale == 3 and env.stats.counts.executed == 1
 

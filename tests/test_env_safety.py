@@ -58,7 +58,7 @@ def test_schedule_drops_stale_beyond_horizon_and_nonfinite():
     ts = np.array([0.9, 1.0, 1.1, 1.2, 1.3, 3.5])  # now = 1.0, horizon 2 s
     plan = schedule_actions(a, ts, now=1.0, horizon_s=2.0)
     assert plan.counts.as_dict() == {"executed": 0, "dropped_stale": 2, "dropped_horizon": 1,
-                                     "rejected_nonfinite": 2}
+                                     "rejected_nonfinite": 2, "superseded": 0}
     np.testing.assert_allclose(plan.timestamps, [1.1])
 
 

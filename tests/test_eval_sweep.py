@@ -375,8 +375,8 @@ def test_tiny_sweep_on_sim_writes_report_tables_plot_and_best(tiny_run, tmp_path
     np.testing.assert_allclose(actions["action_time"] - actions["obs_time"][:, None],
                                np.broadcast_to(np.arange(1, 5) * 0.1 + 0.05, actions["action_time"].shape))
     assert actions["action"].shape == (info["policy_steps"], 4, 7) and np.isfinite(actions["action"]).all()
-    counts = dict(zip(actions["count_keys"], actions["counts"].sum(axis=0)))
-    assert counts["executed"] == info["executed"] and counts["dropped_stale"] == info["dropped_stale"]
+    counts = dict(zip(actions["count_keys"], actions["counts"].sum(axis=0)))  # what each hand-over dropped
+    assert actions["queued"].sum() == info["executed"] and counts["dropped_stale"] == info["dropped_stale"]
     with av.open(os.path.join(trial, "camera_0.mp4")) as video:
         frames = [f.to_ndarray(format="rgb24") for f in video.decode(video=0)]
     assert len(frames) == info["executed"] and frames[0].shape == (IMAGE_SIZE, IMAGE_SIZE, 3)
@@ -412,3 +412,26 @@ def test_stop_key_reads_the_terminal_without_blocking():
     os.close(master)
     with open(os.devnull) as not_a_terminal, StopKey("s", stream=not_a_terminal) as stop:
         assert stop() is False
+
+
+def test_latency_faithful_sim_charges_inference_and_reports_drops_per_trial(tiny_run, tmp_path):
+    """rollout.inference_s charges the policy's thinking to the simulated clock: with a 0.1 s arm
+    latency and 0.25 s per inference, each 4-action chunk (due 0.2..0.5 s after its observation,
+    commanded 0.1..0.4 s after it) arrives when its first two command times have passed; with 0 s
+    nothing is lost."""
+    from diffusion_framework.eval.evaluate import evaluate
+
+    counts = {}
+    for inference_s in (0.0, 0.25, "measured"):
+        eval_dir = str(tmp_path / f"eval_{inference_s}")
+        evaluate(_compose_eval(eval_overrides(tiny_run, eval_dir, **{
+            "cases": "[0]", "n_trials": 1, "checkpoints": f"['{tiny_run}/checkpoints/epoch=0002.ckpt']",
+            "rollout.inference_s": inference_s, "env.latency.robot_action_s": 0.1, "rollout.record_video": "false"})))
+        [row] = list(csv.DictReader(open(os.path.join(eval_dir, "trials.csv"))))
+        assert float(row["inference_ms_mean"]) > 0
+        counts[inference_s] = {k: int(row[k]) for k in ("dropped_stale", "executed", "policy_steps")}
+        assert "## What the robot did, per trial" in open(os.path.join(eval_dir, "report.md")).read()
+    assert counts[0.0]["dropped_stale"] == 0 and counts[0.0]["executed"] == 4 * counts[0.0]["policy_steps"]
+    charged = counts[0.25]
+    assert charged["dropped_stale"] == charged["executed"] == 2 * charged["policy_steps"] > 0
+    assert counts["measured"]["dropped_stale"] < charged["dropped_stale"]  # a tiny policy infers in << 0.25 s

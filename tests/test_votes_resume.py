@@ -178,7 +178,8 @@ def test_killed_evaluation_resumes_to_the_uninterrupted_result(tmp_path, tmp_pat
     assert resumed.counted_votes() == clean.counted_votes()
     assert len({v[3] for v in clean.counted_votes()}) == len(PANEL)
     keys = sorted(resumed.complete_keys())
-    strip = ("episode",)  # episode indices differ: the killed run's buffer holds abandoned attempts too
+    strip = ("episode", "inference_ms_mean", "inference_ms_max")  # episode indices differ (the killed run's
+    # buffer holds abandoned attempts too); inference times are wall-clock measurements
     assert [{k: v for k, v in resumed.rollout(key).items() if k not in strip} for key in keys] == \
            [{k: v for k, v in clean.rollout(key).items() if k not in strip} for key in keys]
     with open(os.path.join(killed_dir, "summary.json")) as f:

@@ -10,7 +10,7 @@ action_horizon_s: 2.0     # actions timestamped further ahead than this are drop
 render: true              # false: state-only (no cameras), for fast tests
 seed: 0                   # per-episode seeds derive from it
 latency:
-  robot_action_s: 0.0     # send actions this early
+  robot_action_s: 0.0     # the simulated arm lags its commands by this much, and actions are sent this early
   robot_obs_s: 0.0        # subtract from robot state timestamps
 safety:
   workspace_low: [-0.3, -0.35, 0.01]

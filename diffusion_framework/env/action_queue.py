@@ -7,19 +7,30 @@ import numpy as np
 
 from diffusion_framework.env.safety import is_finite_action
 
-COUNT_KEYS = ("executed", "dropped_stale", "dropped_horizon", "rejected_nonfinite")
+COUNT_KEYS = ("executed", "dropped_stale", "dropped_horizon", "rejected_nonfinite", "superseded")
 
 
 @dataclass
 class ActionCounts:
+    """What became of the actions handed to the env: sent to the robot (`executed`); too late to be
+    sent in time (`dropped_stale`); further ahead than the horizon; NaN/inf; or queued but replaced
+    by a newer chunk (or cancelled at the end of the episode) before their send time (`superseded`)."""
+
     executed: int = 0
     dropped_stale: int = 0
     dropped_horizon: int = 0
     rejected_nonfinite: int = 0
+    superseded: int = 0
 
     def add(self, other: "ActionCounts") -> None:
         for k in COUNT_KEYS:
             setattr(self, k, getattr(self, k) + getattr(other, k))
+
+    def minus(self, other: "ActionCounts") -> "ActionCounts":
+        return ActionCounts(**{k: getattr(self, k) - getattr(other, k) for k in COUNT_KEYS})
+
+    def copy(self) -> "ActionCounts":
+        return ActionCounts(**self.as_dict())
 
     def as_dict(self) -> dict[str, int]:
         return {k: getattr(self, k) for k in COUNT_KEYS}
@@ -29,6 +40,7 @@ class ActionCounts:
 class ScheduledActions:
     timestamps: np.ndarray  # (M,) ascending, unique
     actions: np.ndarray  # (M, 7)
+    indices: np.ndarray  # (M,) the position of each kept action in the input
     counts: ActionCounts = field(default_factory=ActionCounts)
 
 
@@ -36,10 +48,10 @@ def schedule_actions(actions: np.ndarray, timestamps: np.ndarray, now: float, ho
                      latency_s: float = 0.0) -> ScheduledActions:
     """Filter and order a batch of timestamped actions.
 
-    An action is stale when `timestamp - latency_s <= now` (it could no longer be sent in time),
-    beyond the horizon when `timestamp > now + horizon_s`, and non-finite when any value is NaN/inf
-    (checked first). Of several actions for the same timestamp the last one wins; the others count
-    as stale.
+    An action is stale when `timestamp - latency_s <= now` (its send time has passed: the arm,
+    lagging its commands by `latency_s`, could no longer be there in time), beyond the horizon when
+    `timestamp > now + horizon_s`, and non-finite when any value is NaN/inf (checked first). Of
+    several actions for the same timestamp the last one wins; the others count as stale.
     """
     actions = np.asarray(actions, dtype=np.float64)
     timestamps = np.asarray(timestamps, dtype=np.float64)
@@ -48,8 +60,8 @@ def schedule_actions(actions: np.ndarray, timestamps: np.ndarray, now: float, ho
     if timestamps.shape != (actions.shape[0],):
         raise ValueError(f"exec_actions: timestamps must have shape ({actions.shape[0]},), got {timestamps.shape}")
     counts = ActionCounts()
-    keep: dict[float, np.ndarray] = {}
-    for a, t in zip(actions, timestamps):
+    keep: dict[float, int] = {}
+    for i, (a, t) in enumerate(zip(actions, timestamps)):
         if not is_finite_action(a) or not np.isfinite(t):
             counts.rejected_nonfinite += 1
         elif t - latency_s <= now + 1e-9:
@@ -59,7 +71,8 @@ def schedule_actions(actions: np.ndarray, timestamps: np.ndarray, now: float, ho
         else:
             if float(t) in keep:  # superseded by a later action for the same time
                 counts.dropped_stale += 1
-            keep[float(t)] = a
+            keep[float(t)] = i
     ts = np.array(sorted(keep), dtype=np.float64)
-    acts = np.stack([keep[t] for t in ts]) if len(ts) else np.zeros((0, 7))
-    return ScheduledActions(ts, acts, counts)
+    indices = np.array([keep[t] for t in ts], dtype=np.int64)
+    acts = actions[indices] if len(ts) else np.zeros((0, 7))
+    return ScheduledActions(ts, acts, indices, counts)

@@ -100,8 +100,9 @@ def _read_action(env: RobotEnv, teleop: Teleop) -> tuple[np.ndarray, np.ndarray 
 
 def _send(env: RobotEnv, action: np.ndarray, perturbation: np.ndarray | None, realtime: bool,
           wall_start: float) -> None:
-    env.exec_actions(action[None], np.array([env.clock.now() + env.control_period]),
-                     perturbations=None if perturbation is None else np.asarray(perturbation, float)[None])
+    env.exec_actions(action[None], np.array([env.next_due_time()]),
+                     perturbations=None if perturbation is None else np.asarray(perturbation, float)[None],
+                     until=env.clock.now() + env.control_period)
     if realtime:  # simulated time advances instantly; a person needs it paced at wall speed
         time.sleep(max(0.0, env.control_period - (time.monotonic() - wall_start)))
 
@@ -109,10 +110,14 @@ def _send(env: RobotEnv, action: np.ndarray, perturbation: np.ndarray | None, re
 def run_episode(env: RobotEnv, teleop: Teleop, case: int, meta: dict, summary: CollectionSummary, *,
                 seed: int, discard_failed: bool, time_limit_s: float, realtime: bool = False,
                 check_interrupt: Callable[[], None] = lambda: None) -> None:
-    """Reset to `case`; the operator may move the arm before pressing start; record until save,
-    discard, quit or the task's time limit; then save or discard and update `summary`.
-    `check_interrupt` runs before every tick (it raises KeyboardInterrupt to stop)."""
+    """Reset to `case` (on hardware: home the arm and ask for the case to be arranged); the operator
+    may move the arm before pressing start; record until save, discard, quit or the task's time
+    limit; then save or discard and update `summary`. `check_interrupt` runs before every tick (it
+    raises KeyboardInterrupt to stop)."""
     env.reset(case, seed=seed)
+    if env.world is None:  # hardware: a person arranges the case while the arm waits at home
+        env.home()
+        tqdm.write(f"case {case}: arrange it, then start recording")
     teleop.reset(seed=seed)
     marked_success, outcome = False, None
     t0 = wall0 = 0.0

@@ -2,8 +2,10 @@
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from collections import deque
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -11,6 +13,7 @@ import numpy as np
 from diffusion_framework.common.clock import Clock
 from diffusion_framework.env.action_queue import ActionCounts, schedule_actions
 from diffusion_framework.env.cameras.base import Camera, Frame
+from diffusion_framework.env.homing import HomeConfig, homing_path
 from diffusion_framework.env.recorder import EpisodeRecorder
 from diffusion_framework.env.robots.base import Robot, RobotState
 from diffusion_framework.env.safety import SafetyLimits, UnsafeActionError, clamp_pwm, clamp_target
@@ -33,6 +36,7 @@ class EpisodeStats:
     counts: ActionCounts = field(default_factory=ActionCounts)
     late_frames: int = 0  # a camera's newest frame was older than one control period at a tick
     repeated_frames: int = 0  # a camera delivered no new frame since the previous tick
+    missed_ticks: int = 0  # control ticks the loop was too late for (wall clock)
     ticks: int = 0
     clock_start: float = 0.0
     wall_start: float = 0.0
@@ -40,23 +44,44 @@ class EpisodeStats:
     def as_meta(self, clock_now: float) -> dict:
         elapsed = max(clock_now - self.clock_start, 1e-9)
         return {"action_counts": self.counts.as_dict(), "late_frames": self.late_frames,
-                "repeated_frames": self.repeated_frames, "control_rate_hz": self.ticks / elapsed}
+                "repeated_frames": self.repeated_frames, "missed_ticks": self.missed_ticks,
+                "control_rate_hz": self.ticks / elapsed}
+
+
+@dataclass(frozen=True)
+class Submitted:
+    """What `submit_actions` did with a chunk."""
+
+    kept: np.ndarray  # positions in the chunk of the actions queued, in the order they will be sent
+    counts: ActionCounts  # this chunk's drops; superseded: the older chunk's unsent actions it replaced
+
+
+@dataclass(frozen=True)
+class _Queued:
+    send_at: float  # when it is handed to the robot
+    due: float  # when the arm should be at the target
+    action: np.ndarray
+    perturbation: np.ndarray | None
 
 
 class RobotEnv:
-    """`reset(case) -> obs`, `get_obs()`, `exec_actions(actions, timestamps)`, recording, safety.
+    """`reset(case) -> obs`, `get_obs()`, `submit_actions` / `run_until` (or the blocking
+    `exec_actions`), `home()`, recording, safety.
 
     `world` is the simulation's task world (reset to a case, success predicate) or None on hardware,
-    where a person arranges the case and judges success. Every tick the env polls the robot state
-    and each camera into short timestamped histories; `get_obs` aligns the robot state to each
-    frame's capture time.
+    where a person arranges the case and judges success. Every control tick the env polls the robot
+    state and each camera into short timestamped histories; `get_obs` aligns the robot state to each
+    frame's capture time. Queued actions are sent at their times by whoever runs the loop: the
+    caller's `run_until` (simulation: time stands still in between) or, with `control_thread`
+    (hardware), a thread of the env's own, so the arm keeps moving while the policy thinks.
     """
 
     def __init__(self, robot: Robot, cameras: dict[str, Camera], clock: Clock, *, control_hz: float = 10.0,
                  n_obs_steps: int = 2, action_horizon_s: float = 2.0, robot_action_latency_s: float = 0.0,
                  robot_obs_latency_s: float = 0.0, safety: SafetyLimits | None = None, world=None,
                  task: TaskInfo | None = None, replay_buffer=None, camera_setup: str = "default",
-                 seed: int = 0, history_len: int = 64):
+                 seed: int = 0, history_len: int = 64, home: HomeConfig | None = None,
+                 control_thread: bool = False):
         if control_hz <= 0 or n_obs_steps < 1:
             raise ValueError(f"RobotEnv: need control_hz > 0 and n_obs_steps >= 1, got {control_hz}, {n_obs_steps}")
         self.robot, self.cameras, self.clock, self.world = robot, dict(cameras), clock, world
@@ -80,6 +105,14 @@ class RobotEnv:
         self._episodes_reset = 0
         self.case: int | None = None
         self.stats = EpisodeStats()
+        self.home_config = home or HomeConfig()
+        self._queue: deque[_Queued] = deque()
+        self._next_tick = float("inf")  # no control ticks before the first reset
+        self._lock = threading.RLock()
+        self._control_error: BaseException | None = None
+        self._closing = threading.Event()
+        self._wake = threading.Event()  # set by submit_actions and close: the control thread looks again
+        self._control_thread: threading.Thread | None = None
         self.robot.connect()
         for cam in self.cameras.values():
             cam.start()
@@ -89,6 +122,35 @@ class RobotEnv:
 
             self._replay_buffer = ReplayBuffer.create_or_open(str(replay_buffer))
             self._owns_buffer = True
+        if control_thread:
+            self._control_thread = threading.Thread(target=self._control_loop, daemon=True, name="robot-env-control")
+            self._control_thread.start()
+
+    # ---- the control thread (hardware) ----------------------------------------------------------
+    def _control_loop(self) -> None:
+        """Poll at every tick and send queued actions at their times until close(); an error stops
+        the arm and is raised in the caller's next env call."""
+        try:
+            while not self._closing.is_set():
+                with self._lock:
+                    self._run_due(self.clock.now())
+                    wake = min(self._next_event(), self.clock.now() + self.control_period)
+                self._wake.wait(max(0.0, wake - self.clock.now()))
+                self._wake.clear()
+        except BaseException as err:  # noqa: BLE001 - handed to the caller's thread
+            self._control_error = err
+            self.robot.stop()
+
+    @contextmanager
+    def device_access(self):
+        """Keep the control thread off the devices while the caller talks to them directly
+        (latency calibration)."""
+        with self._lock:
+            yield
+
+    def _raise_control_error(self) -> None:
+        if self._control_error is not None:
+            raise RuntimeError(f"RobotEnv control thread failed: {self._control_error!r}") from self._control_error
 
     # ---- observation -------------------------------------------------------------------------
     def _poll(self) -> None:
@@ -132,10 +194,12 @@ class RobotEnv:
 
     def get_obs(self) -> dict[str, np.ndarray]:
         """The last n_obs_steps frames per camera, the robot state at each frame's capture time, times."""
-        if not self._states:
-            raise RuntimeError("RobotEnv.get_obs before reset()")
-        times = self._reference_times()
-        steps = [self._aligned(t) for t in times]
+        with self._lock:
+            self._raise_control_error()
+            if not self._states:
+                raise RuntimeError("RobotEnv.get_obs before reset()")
+            times = self._reference_times()
+            steps = [self._aligned(t) for t in times]
         obs = {name: np.stack([frames[name].rgb for _, frames in steps]) for name in self.cameras}
         obs["robot_eef_pose"] = np.stack([state.eef_pose for state, _ in steps]).astype(np.float32)
         obs["robot_gripper_pwm"] = np.array([[state.gripper_pwm] for state, _ in steps], np.float32)
@@ -143,7 +207,8 @@ class RobotEnv:
         return obs
 
     def robot_state(self) -> RobotState:
-        return self._states[-1]
+        with self._lock:
+            return self._states[-1]
 
     # ---- episodes ----------------------------------------------------------------------------
     def reset(self, case: int | None = None, seed: int | None = None) -> dict[str, np.ndarray]:
@@ -157,22 +222,53 @@ class RobotEnv:
             episode_seed = seed if seed is not None else self.seed * 100_003 + self._episodes_reset
             self.world.reset(case, episode_seed)
         self._episodes_reset += 1
-        for history in (self._states, *self._frames.values()):
-            history.clear()
-        self.stats = EpisodeStats(clock_start=self.clock.now(), wall_start=time.time())
-        self._poll()
-        state = self._states[-1]
-        self._last_target = self._last_sent = state.eef_pose.copy()
-        self._last_pwm = state.gripper_pwm
+        self._begin()
         return self.get_obs()
+
+    def _begin(self) -> None:
+        """Fresh histories and counts, no queued actions, the arm's targets where it is now."""
+        with self._lock:
+            self._queue.clear()
+            for history in (self._states, *self._frames.values()):
+                history.clear()
+            now = self.clock.now()
+            self.stats = EpisodeStats(clock_start=now, wall_start=time.time())
+            self._poll()
+            self._next_tick = now + self.control_period
+            state = self._states[-1]
+            self._last_target = self._last_sent = state.eef_pose.copy()
+            self._last_pwm = state.gripper_pwm
+
+    def home(self) -> None:
+        """Hardware, before each episode: move to `home_config.pose` (gripper open) no faster than its
+        speeds (and the safety limits), through the same queue and clamps as every action; raises
+        if the arm is not there within the tolerance by the timeout. No pose configured: a no-op."""
+        cfg = self.home_config
+        if cfg.pose is None:
+            return
+        self._begin()
+        start = self.robot_state().eef_pose
+        for pose in homing_path(start, np.asarray(cfg.pose, float), cfg.speed_m_s * self.control_period,
+                                cfg.speed_rad_s * self.control_period):
+            self.exec_actions(np.r_[pose, self.robot.pwm.open_us][None], np.array([self.next_due_time()]),
+                              until=self.clock.now() + self.control_period)
+        deadline = self.clock.now() + cfg.timeout_s
+        while not cfg.reached(self.robot_state().eef_pose):
+            if self.clock.now() >= deadline:
+                self.robot.stop()
+                raise RuntimeError(f"RobotEnv.home: the arm is at {np.round(self.robot_state().eef_pose, 4).tolist()}, "
+                                   f"not within {cfg.tolerance_m} m / {cfg.tolerance_rad} rad of env.home.pose "
+                                   f"{list(cfg.pose)} after {cfg.timeout_s} s")
+            self.run_until(self.clock.now() + self.control_period)
 
     def start_episode(self, meta: dict | None = None) -> None:
         """Start recording. `meta` adds to/overrides operator, case, camera_setup, task, fps, start_time."""
         base = {"task": self.task.name if self.task else "", "case": int(self.case if self.case is not None else -1),
                 "camera_setup": self.camera_setup, "fps": 1.0 / self.control_period, "start_time": time.time(),
                 "operator": "unknown"}
-        self._recorder.start({**base, **(meta or {})})
-        self.stats = EpisodeStats(clock_start=self.clock.now(), wall_start=time.time())
+        with self._lock:  # the control thread records each action it sends
+            self._recorder.start({**base, **(meta or {})})
+            self.stats = EpisodeStats(clock_start=self.clock.now(), wall_start=time.time())
 
     @property
     def recording(self) -> bool:
@@ -189,6 +285,7 @@ class RobotEnv:
         """
         if not self._recorder.active:
             raise RuntimeError("RobotEnv.end_episode without start_episode")
+        self.cancel_actions()
         stats_meta = self.stats.as_meta(self.clock.now())
         log.debug("episode end (save=%s, %d steps): %s", save, len(self._recorder), stats_meta)
         if not save or len(self._recorder) == 0:
@@ -205,58 +302,114 @@ class RobotEnv:
         return self.world.is_success() if self.world is not None else None
 
     # ---- actions -----------------------------------------------------------------------------
-    def exec_actions(self, actions: np.ndarray, timestamps: np.ndarray,
-                     perturbations: np.ndarray | None = None) -> dict[str, int]:
-        """Execute each (7,) action (target pose + PWM) at its timestamp; returns the counts.
+    def next_due_time(self) -> float:
+        """The earliest due time an action handed over now can keep with a full control period to get
+        there: now + one period + the robot's command latency (teleoperation stamps its targets so)."""
+        return self.clock.now() + self.control_period + self.robot_action_latency_s
 
-        Stale, out-of-horizon and non-finite actions are dropped and counted. The rest are clamped
-        (workspace, speed per step, PWM range) and commanded for `timestamp - robot_action_latency_s`
-        (the arm lags its commands by that latency, so it is at the target at `timestamp`), one per
-        control tick; the call returns once the last one is due (in the simulation this advances
-        simulated time). Each sent action is recorded with the newest aligned observation. If
-        nothing could be executed the arm holds still for one control period. Any error stops the
-        robot before propagating.
+    def submit_actions(self, actions: np.ndarray, timestamps: np.ndarray,
+                       perturbations: np.ndarray | None = None) -> Submitted:
+        """Queue (N, 7) actions (target pose + PWM) due at `timestamps`; returns at once.
+
+        An action due at t is commanded for `t - robot_action_latency_s` (the arm lags its commands
+        by that latency, so it is at the target at t) and handed to the robot one control period
+        before that, or now if that moment has passed. It is stale, and dropped, when its command
+        time has passed already; beyond the horizon and non-finite ones are dropped too. The
+        chunk replaces the older chunk's actions that were not sent yet (counted as superseded).
+        The actions go to the robot from `run_until` (simulation) or the control thread (hardware).
 
         `perturbations` (N, 3), collection only: metres added to each action's executed position
         while the recorded action stays the given one (noise injection, `InjectedNoise`).
         """
         try:
-            now = self.clock.now()
-            if perturbations is not None:
-                perturbations = np.asarray(perturbations, np.float64)
-                if perturbations.shape != (len(actions), 3) or not np.all(np.isfinite(perturbations)):
-                    raise ValueError(f"exec_actions: perturbations must be finite with shape ({len(actions)}, 3), "
-                                     f"got {perturbations.shape}")
-            plan = schedule_actions(actions, timestamps, now, self.action_horizon_s, self.robot_action_latency_s)
-            # each kept action finds its perturbation by its timestamp (the plan drops and sorts actions)
-            offsets = {} if perturbations is None else dict(zip(np.asarray(timestamps, np.float64).tolist(), perturbations))
-            counts = plan.counts
-            self.stats.counts.rejected_nonfinite += counts.rejected_nonfinite
-            if self.stats.counts.rejected_nonfinite > self.safety.max_nonfinite_per_episode:
-                raise UnsafeActionError(f"{self.stats.counts.rejected_nonfinite} non-finite actions this episode "
-                                        f"(limit safety.max_nonfinite_per_episode={self.safety.max_nonfinite_per_episode})")
-            for t, action in zip(plan.timestamps, plan.actions):
-                send_at = t - self.robot_action_latency_s
-                if send_at <= self.clock.now():  # went stale while earlier actions ran (wall clock)
-                    counts.dropped_stale += 1
-                    continue
-                self._send(action, send_at, offsets.get(float(t)))
-                counts.executed += 1
-                self.clock.sleep_until(t)
-                self._poll()
-            if counts.executed == 0:
-                self.robot.stop()
-                self.clock.sleep_until(now + self.control_period)
-                self._poll()
+            with self._lock:
+                self._raise_control_error()
+                now = self.clock.now()
+                if perturbations is not None:
+                    perturbations = np.asarray(perturbations, np.float64)
+                    if perturbations.shape != (len(actions), 3) or not np.all(np.isfinite(perturbations)):
+                        raise ValueError(f"exec_actions: perturbations must be finite with shape ({len(actions)}, 3), "
+                                         f"got {perturbations.shape}")
+                plan = schedule_actions(actions, timestamps, now, self.action_horizon_s, self.robot_action_latency_s)
+                plan.counts.superseded = len(self._queue)
+                self.stats.counts.add(plan.counts)
+                if self.stats.counts.rejected_nonfinite > self.safety.max_nonfinite_per_episode:
+                    raise UnsafeActionError(f"{self.stats.counts.rejected_nonfinite} non-finite actions this episode "
+                                            f"(limit safety.max_nonfinite_per_episode={self.safety.max_nonfinite_per_episode})")
+                lead = self.robot_action_latency_s + self.control_period
+                self._queue = deque(
+                    _Queued(max(now, t - lead), float(t), action, None if perturbations is None else perturbations[i])
+                    for t, action, i in zip(plan.timestamps, plan.actions, plan.indices))
+                self._wake.set()
         except BaseException:
             self.robot.stop()
             raise
-        self.stats.counts.executed += counts.executed
-        self.stats.counts.dropped_stale += counts.dropped_stale
-        self.stats.counts.dropped_horizon += counts.dropped_horizon
-        if counts.dropped_stale or counts.dropped_horizon or counts.rejected_nonfinite:
-            log.debug("exec_actions counts: %s", counts.as_dict())
-        return counts.as_dict()
+        if plan.counts.dropped_stale or plan.counts.dropped_horizon or plan.counts.rejected_nonfinite:
+            log.debug("submit_actions counts: %s", plan.counts.as_dict())
+        return Submitted(plan.indices, plan.counts)
+
+    def run_until(self, t: float) -> None:
+        """Return at time `t`, the env having polled the robot and cameras at every control tick and
+        sent each queued action at its time on the way. With a control thread (hardware) the thread
+        does that work and this only waits; in the simulation this advances simulated time."""
+        try:
+            if self._control_thread is not None:
+                self.clock.sleep_until(t)
+                self._raise_control_error()
+                return
+            while (event := self._next_event()) <= t + 1e-9:
+                self.clock.sleep_until(event)
+                self._run_due(max(self.clock.now(), event))  # the simulation stops within a physics step of it
+            self.clock.sleep_until(t)
+        except BaseException:
+            self.robot.stop()
+            raise
+
+    def exec_actions(self, actions: np.ndarray, timestamps: np.ndarray, perturbations: np.ndarray | None = None,
+                     until: float | None = None) -> dict[str, int]:
+        """`submit_actions`, then `run_until(until)` (default: until the last kept action is due);
+        returns this call's counts. If nothing could be queued the arm holds still for one control
+        period. Teleoperation passes `until` = the next control tick, not the (later) due time.
+        """
+        before = self.stats.counts.copy()
+        now = self.clock.now()
+        submitted = self.submit_actions(actions, timestamps, perturbations)
+        if not len(submitted.kept):
+            self.robot.stop()
+            until = now + self.control_period
+        elif until is None:
+            until = float(np.max(np.asarray(timestamps, np.float64)[submitted.kept]))
+        self.run_until(until)
+        return self.stats.counts.minus(before).as_dict()
+
+    def cancel_actions(self) -> int:
+        """Drop the queued actions not sent yet (counted as superseded); returns how many."""
+        with self._lock:
+            n = len(self._queue)
+            self.stats.counts.superseded += n
+            self._queue.clear()
+        return n
+
+    def _next_event(self) -> float:
+        return min(self._next_tick, self._queue[0].send_at) if self._queue else self._next_tick
+
+    def _run_due(self, now: float) -> None:
+        """Poll if a control tick is due, then send every queued action whose time has come."""
+        if self._next_tick <= now + 1e-9:
+            self._poll()
+            self._next_tick += self.control_period
+            if self._next_tick <= now + 1e-9:  # fell behind (wall clock): skip the missed ticks
+                missed = int((now - self._next_tick) // self.control_period) + 1
+                self.stats.missed_ticks += missed
+                self._next_tick += missed * self.control_period
+        while self._queue and self._queue[0].send_at <= now + 1e-9:
+            item = self._queue.popleft()
+            command_time = item.due - self.robot_action_latency_s
+            if command_time <= now + 1e-9:  # late (wall clock): it could no longer be there in time
+                self.stats.counts.dropped_stale += 1
+                continue
+            self._send(item.action, command_time, item.perturbation)
+            self.stats.counts.executed += 1
 
     def _send(self, action: np.ndarray, at_time: float, perturbation: np.ndarray | None = None) -> None:
         target = clamp_target(action[:6], self._last_target, self.safety)  # what is recorded
@@ -277,6 +430,10 @@ class RobotEnv:
 
     # ---- lifetime ----------------------------------------------------------------------------
     def close(self) -> None:
+        self._closing.set()
+        self._wake.set()
+        if self._control_thread is not None:
+            self._control_thread.join(timeout=2.0)
         try:
             self.robot.stop()
         finally:

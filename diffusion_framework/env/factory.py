@@ -6,6 +6,7 @@ from typing import Any, Mapping
 from diffusion_framework.common.clock import SimClock, WallClock
 from diffusion_framework.env.cameras.base import Camera
 from diffusion_framework.env.env import RobotEnv, TaskInfo
+from diffusion_framework.env.homing import HomeConfig
 from diffusion_framework.env.robots.base import GripperPWM
 from diffusion_framework.env.safety import SafetyLimits
 from diffusion_framework.env.teleop.base import Teleop
@@ -75,13 +76,14 @@ def make_env(cfg_env, cfg_task, replay_buffer_path: str | None = None) -> RobotE
     robot_cfg = _require(env, "robot", "env config")
     cams_cfg = _require(env, "cameras", "env config")
     pwm = GripperPWM(**robot_cfg.get("gripper_pwm", {}))
+    latency = env.get("latency", {})
     world = None
     if robot_cfg.get("type") == "sim":
         from diffusion_framework.env.robots.sim_robot import SimRobot  # noqa: PLC0415
 
         world = make_world(cfg_env, cfg_task)
-        robot = SimRobot(world.sim, pwm)
-        clock = SimClock(lambda: world.sim.time, world.sim.step_until)
+        robot = SimRobot(world.sim, pwm, command_latency_s=float(latency.get("robot_action_s", 0.0)))
+        clock = SimClock(lambda: world.sim.time, robot.step_until)
     elif "_target_" in robot_cfg:  # a hardware adapter: any Robot subclass, built by Hydra
         from hydra.utils import instantiate  # noqa: PLC0415
 
@@ -91,7 +93,6 @@ def make_env(cfg_env, cfg_task, replay_buffer_path: str | None = None) -> RobotE
         raise ValueError(f"robot config: type {robot_cfg.get('type')!r} is not 'sim' and has no _target_ "
                          "(the class of your Robot adapter)")
     cameras = _make_cameras(cams_cfg, tuple(task["image_size"]), clock, world.sim if world else None)
-    latency = env.get("latency", {})
     return RobotEnv(robot, cameras, clock, control_hz=float(env.get("control_hz", 10)),
                     n_obs_steps=int(env.get("n_obs_steps", 2)),
                     action_horizon_s=float(env.get("action_horizon_s", 2.0)),
@@ -99,7 +100,8 @@ def make_env(cfg_env, cfg_task, replay_buffer_path: str | None = None) -> RobotE
                     robot_obs_latency_s=float(latency.get("robot_obs_s", 0.0)),
                     safety=SafetyLimits(**env.get("safety", {})), world=world, task=_task_info(task),
                     replay_buffer=replay_buffer_path, camera_setup=str(cams_cfg.get("setup", "default")),
-                    seed=int(env.get("seed", 0)))
+                    seed=int(env.get("seed", 0)), home=HomeConfig(**env.get("home", {})),
+                    control_thread=world is None)
 
 
 def make_teleop(cfg_teleop, env: RobotEnv) -> Teleop:

@@ -18,7 +18,7 @@ from diffusion_framework.eval.report import (CheckpointInfo, architecture_label,
 from diffusion_framework.eval.rollout import RolloutConfig, StopKey, run_rollout
 from diffusion_framework.eval.sweep import (RolloutResult, TrialSpec, find_checkpoints, planned_seeds, run_heldout,
                                              run_sweep)
-from diffusion_framework.eval.votes import FILENAME, VoteStore
+from diffusion_framework.eval.votes import FILENAME, TrialKey, VoteStore
 from diffusion_framework.eval.vpr import VPRTable
 
 log = logging.getLogger(__name__)
@@ -134,9 +134,32 @@ class PolicyTrialRunner:
                                should_stop=stop if self.stop_key else None)
 
 
-def _hardware_ready(spec: TrialSpec) -> None:
-    input(f"\n{spec.key}: arrange case {spec.key.case}, then press Enter to start the robot "
-          "(press the stop key to end the trial early) ")
+def hardware_ready(env) -> Callable[[TrialSpec], None]:
+    """Before each trial on hardware: the arm goes home, then the person arranging the case confirms."""
+
+    def ready(spec: TrialSpec) -> None:
+        env.home()
+        input(f"\n{spec.key}: arrange case {spec.key.case}, then press Enter to start the robot "
+              "(press the stop key to end the trial early) ")
+    return ready
+
+
+def rollout_config(cfg_rollout, task_time_limit_s: float, episodes_path: str | None, simulated: bool) -> RolloutConfig:
+    """`rollout.*` of eval_real.yaml as a RolloutConfig; `inference_s` only where time is simulated."""
+    inference_s = cfg_rollout.get("inference_s", 0.0)
+    if not simulated and inference_s not in (0, 0.0, None):
+        raise ValueError(f"rollout.inference_s={inference_s!r} charges inference time to the simulated clock; "
+                         "on hardware the policy's thinking takes real time anyway: leave it at 0")
+    return RolloutConfig(time_limit_s=float(cfg_rollout.time_limit_s or task_time_limit_s),
+                         latency_s=float(cfg_rollout.latency_s), episodes_path=episodes_path,
+                         actions_per_inference=cfg_rollout.get("actions_per_inference"),
+                         inference_s=inference_s if inference_s == "measured" else float(inference_s or 0.0))
+
+
+def optional_timing(rollout: RolloutConfig) -> dict[str, Any]:
+    """Protocol entries only where they differ from the defaults (older eval dirs resume unchanged)."""
+    return {k: v for k, v in (("actions_per_inference", rollout.actions_per_inference),
+                              ("inference_s", rollout.inference_s)) if v not in (None, 0.0)}
 
 
 def evaluate(cfg: DictConfig) -> dict[str, Any]:
@@ -170,14 +193,13 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
         bad = [c for c in cases if not 0 <= int(c) < task.n_cases]
         if bad:
             raise ValueError(f"cases={cases}: {bad} not in 0..{task.n_cases - 1} (task {task.name})")
-        rollout = RolloutConfig(
-            time_limit_s=float(cfg.rollout.time_limit_s or task.time_limit_s),
-            latency_s=float(cfg.rollout.latency_s), episodes_path=episodes_path)
+        rollout = rollout_config(cfg.rollout, task.time_limit_s, episodes_path, simulated=env.world is not None)
         protocol = {"seed": int(cfg.seed), "ballot": _plain(cfg.ballot), "policy": _plain(pcfg),
                     "time_limit_s": rollout.time_limit_s, "latency_s": rollout.latency_s,
+                    **optional_timing(rollout),
                     "env": _plain(env_cfg), **optional_protocol(heldout_trials, layouts)}
         runner = PolicyTrialRunner(env, load, rollout, _plain(train_cfg.task.shape_meta), stop_key=cfg.stop_key,
-                                   ready=_hardware_ready if env.world is None else None)
+                                   ready=hardware_ready(env) if env.world is None else None)
         ballot = make_ballot(_plain(cfg.ballot), evaluators)
         log.info("evaluating %d checkpoints x %d cases x %d trials into %s",
                  len(checkpoints), len(cases), cfg.n_trials, eval_dir)
@@ -187,6 +209,8 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
             table = run_sweep(checkpoints, cases, int(cfg.n_trials), seed=int(cfg.seed), **sweep)
             heldout = evaluate_heldout(table, checkpoints, cases, int(cfg.n_trials), heldout_trials,
                                        seed=int(cfg.seed), **sweep)
+            trials = [{"checkpoint": o.checkpoint, "case": o.case, "trial": o.trial,
+                       **store.rollout(TrialKey(o.checkpoint, o.case, o.trial))} for o in store.outcomes()]
     info = {"run_dir": str(cfg.run_dir), **run_description(_plain(train_cfg)), "evaluators": evaluators,
             "ballot": str(cfg.ballot.kind), "n_trials": int(cfg.n_trials), "cases": cases,
             "policy": f"{'EMA' if pcfg.use_ema else 'raw'} weights, {pcfg.scheduler} {pcfg.num_inference_steps} steps, "
@@ -194,7 +218,7 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
             "time_limit_s": rollout.time_limit_s,
             **({"heldout_trials": heldout_trials} if heldout_trials else {}),
             **({"layouts": layouts} if layouts else {})}
-    summary = write_report(eval_dir, table, checkpoints, info, heldout=heldout)
+    summary = write_report(eval_dir, table, checkpoints, info, heldout=heldout, trials=trials)
     best = summary["best"]
     log.info("VPR per checkpoint and case:\n%s\nbest: %s\nreport: %s", markdown_table(table, checkpoints),
              best["note"] if best else "none (no complete trial)", os.path.join(eval_dir, "report.md"))

@@ -8,7 +8,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-COUNT_KEYS = ("executed", "dropped_stale", "dropped_horizon", "rejected_nonfinite")
+from diffusion_framework.env.action_queue import COUNT_KEYS
 
 
 def _pyav_h264_available() -> bool:
@@ -68,11 +68,13 @@ class TrialRecorder:
         self.record_dir = record_dir
         self.steps: list[dict[str, Any]] = []
 
-    def add_step(self, obs_time: float, timestamps: np.ndarray, actions: np.ndarray,
-                 counts: Mapping[str, int]) -> None:
+    def add_step(self, obs_time: float, timestamps: np.ndarray, actions: np.ndarray, submitted) -> None:
+        """One chunk handed to the env and what it did with it (an env ``Submitted``)."""
+        queued = np.zeros(len(actions), bool)
+        queued[submitted.kept] = True
         self.steps.append({"obs_time": obs_time, "timestamps": np.asarray(timestamps, np.float64),
-                           "actions": np.asarray(actions, np.float32),
-                           "counts": [int(counts.get(k, 0)) for k in COUNT_KEYS]})
+                           "actions": np.asarray(actions, np.float32), "queued": queued,
+                           "counts": [int(v) for v in submitted.counts.as_dict().values()]})
 
     def write(self, summary: Mapping[str, Any], episode: Mapping[str, np.ndarray] | None = None,
               fps: float = 10.0) -> dict[str, Any]:
@@ -87,12 +89,14 @@ class TrialRecorder:
         horizon = max((len(s["actions"]) for s in self.steps), default=0)
         actions = np.full((n, horizon, 7), np.nan, np.float32)
         times = np.full((n, horizon), np.nan, np.float64)
+        queued = np.zeros((n, horizon), bool)
         for i, s in enumerate(self.steps):
             actions[i, :len(s["actions"])] = s["actions"]
             times[i, :len(s["timestamps"])] = s["timestamps"]
+            queued[i, :len(s["queued"])] = s["queued"]
         np.savez(os.path.join(self.record_dir, "actions.npz"),
                  obs_time=np.array([s["obs_time"] for s in self.steps], np.float64),
-                 action_time=times, action=actions,
+                 action_time=times, action=actions, queued=queued,
                  counts=np.array([s["counts"] for s in self.steps], np.int64).reshape(n, len(COUNT_KEYS)),
                  count_keys=np.array(COUNT_KEYS))
         full = {**dict(summary), "videos": videos, "video_fps": float(fps)}

@@ -1,7 +1,8 @@
 """Results a person can use: VPR tables, the VPR-vs-epoch plot, the best checkpoint, Table I.
 
-Per evaluation (eval dir): ``report.md``, ``vpr.csv``, ``vpr_vs_epoch.png``, ``best.ckpt``
-(a link to, or copy of, the best checkpoint) and ``summary.json``. In simulation every VPR
+Per evaluation (eval dir): ``report.md``, ``vpr.csv``, ``trials.csv`` (what the robot did in each
+trial: actions sent and dropped, inference time), ``vpr_vs_epoch.png``, ``best.ckpt`` (a link
+to, or copy of, the best checkpoint) and ``summary.json``. In simulation every VPR
 has the predicate's success rate ("true success") beside it; with held-out trials the
 chosen checkpoint's re-evaluation is reported apart from the sweep.
 Across runs: ``python -m diffusion_framework.eval.report outputs/`` gathers every
@@ -20,6 +21,7 @@ import sys
 from dataclasses import dataclass
 from typing import Any, Mapping, Sequence
 
+from diffusion_framework.env.action_queue import COUNT_KEYS
 from diffusion_framework.eval.vpr import Rate, VPRTable, wilson_interval
 
 SUMMARY_KIND = "vpr_eval_summary"
@@ -172,6 +174,30 @@ def markdown_table(table: VPRTable, checkpoints: Sequence[CheckpointInfo]) -> st
     return "\n".join(lines)
 
 
+TRIAL_COLUMNS = ("checkpoint", "case", "trial", "end", "success", "duration_s", "policy_steps", *COUNT_KEYS,
+                 "inference_ms_mean", "inference_ms_max")
+
+
+def trial_rows(trials: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """One row per trial from the rollouts' summaries, in TRIAL_COLUMNS (missing ones empty)."""
+    return [{k: t.get(k, "") for k in TRIAL_COLUMNS} for t in trials]
+
+
+def trials_markdown(rows: Sequence[Mapping[str, Any]]) -> list[str]:
+    """report.md's per-trial section: actions sent and dropped, inference time, in a foldable table."""
+    if not rows:
+        return []
+    dropped = sum(int(r["dropped_stale"] or 0) for r in rows)
+    lines = ["## What the robot did, per trial", "",
+             f"{dropped} actions dropped as stale in {len(rows)} trials (their send time had passed when they "
+             "reached the env); superseded = queued but replaced by the next chunk before being sent.", "",
+             "<details><summary>per-trial table (also trials.csv)</summary>", "",
+             "| " + " | ".join(TRIAL_COLUMNS) + " |", "|" + "---|" * len(TRIAL_COLUMNS)]
+    for r in rows:
+        lines.append("| " + " | ".join(f"{v:.1f}" if isinstance(v, float) else str(v) for v in r.values()) + " |")
+    return lines + ["", "</details>", ""]
+
+
 def heldout_markdown(table: VPRTable, heldout: VPRTable, chosen: str) -> str:
     """Case rows x the chosen checkpoint's figures: VPR and true success on the sweep trials it was
     chosen on, then on its held-out trials; true-success columns only where the verdicts are known."""
@@ -279,17 +305,22 @@ def _best_line(best: Mapping[str, Any]) -> str:
 
 
 def write_report(eval_dir: str, table: VPRTable, checkpoints: Sequence[CheckpointInfo],
-                 info: Mapping[str, Any], heldout: VPRTable | None = None) -> dict[str, Any]:
+                 info: Mapping[str, Any], heldout: VPRTable | None = None,
+                 trials: Sequence[Mapping[str, Any]] = ()) -> dict[str, Any]:
     """Write the eval dir's report files; returns the JSON summary (also saved).
 
     ``heldout``: the chosen checkpoint's held-out trials (``run_heldout``), reported in a section
     and as ``best_heldout`` of their own, never among the checkpoints the best is chosen from.
+    ``trials``: each complete trial's rollout summary (with checkpoint, case and trial), for the
+    per-trial table.
     """
     os.makedirs(eval_dir, exist_ok=True)
     best = choose_best(table, checkpoints)
     chosen = _check_heldout(heldout, best) if heldout is not None else None
     title = f"{info.get('task', '?')} {info.get('architecture', '')}: VPR per checkpoint".strip()
     write_csv(os.path.join(eval_dir, "vpr.csv"), _csv_rows(table, checkpoints))
+    rows = trial_rows(trials)
+    write_csv(os.path.join(eval_dir, "trials.csv"), rows)
     plot_vpr(os.path.join(eval_dir, "vpr_vs_epoch.png"), table, checkpoints,
              best["checkpoint"] if best else None, title)
     if best is not None:
@@ -303,6 +334,7 @@ def write_report(eval_dir: str, table: VPRTable, checkpoints: Sequence[Checkpoin
     lines += ["", "![VPR against epoch](vpr_vs_epoch.png)", ""]
     if chosen is not None:
         lines += heldout_section(table, heldout, chosen)
+    lines += trials_markdown(rows)
     with open(os.path.join(eval_dir, "report.md"), "w") as f:
         f.write("\n".join(lines))
     summary = {"kind": SUMMARY_KIND, **dict(info), "best": best,

@@ -1,18 +1,22 @@
 """One evaluation trial: a policy drives a ``RobotEnv`` until success, the time limit or a stop key.
 
-The loop is the deployment loop of the paper: observe -> predict an action chunk -> send
-it with the time at which each action is due (``exec_actions`` returns when the last one is
-due) -> observe again. Action k of a chunk is due at obs_time + (k+1) * control_period +
-latency; the env drops actions whose time has already passed, and their count is recorded.
-The time limit and the stop key are checked before each chunk; the success predicate (sim)
-after each one.
+The loop is the deployment loop of the paper: observe -> predict an action chunk -> hand it to
+the env with the time at which each action is due (``submit_actions`` returns at once) -> let
+the env run until the next observation -> observe again. Action k of a chunk is due at
+obs_time + (k+1) * control_period + the arm's command latency + ``latency_s``, as teleoperation
+stamps the targets it records; the env drops actions whose command time has already passed,
+and their counts are recorded. By default the next observation comes when the chunk's
+last action is due; with ``actions_per_inference`` it comes earlier, and the policy thinks while
+the rest of the chunk runs (on hardware; the simulation's clock stands still while the policy
+thinks unless ``inference_s`` charges that time to it). The time limit and the stop key are
+checked before each chunk; the success predicate (sim) after each one.
 """
 from __future__ import annotations
 
 import os
 import select
 import sys
-from collections import Counter
+import time
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping
 
@@ -21,7 +25,7 @@ import torch
 
 from diffusion_framework.data.obs import raw_obs_to_policy_obs
 from diffusion_framework.data.replay_buffer import ReplayBuffer
-from diffusion_framework.eval.recording import COUNT_KEYS, TrialRecorder
+from diffusion_framework.eval.recording import TrialRecorder
 from diffusion_framework.eval.sweep import RolloutResult
 
 
@@ -32,17 +36,40 @@ class RolloutConfig:
     ``episodes_path``: the replay buffer the env was built to save episodes into
     (``make_env(..., replay_buffer_path=...)``); each trial is saved there as one episode at
     the control rate and its camera videos are made from it. None: no episode, no video.
+    ``actions_per_inference``: observe again once this many of a chunk's actions are due (the
+    rest keep running while the policy thinks, until the next chunk replaces them); None: the
+    whole chunk. ``inference_s`` (simulation only): simulated seconds each inference takes, during
+    which the world and the queued actions run on: 0 (the clock stands still), a figure, or
+    "measured" (the policy's own wall time), so the sim shows what hardware would.
     """
 
     time_limit_s: float
     latency_s: float = 0.0
     episodes_path: str | None = None
+    actions_per_inference: int | None = None
+    inference_s: float | str = 0.0
 
     def __post_init__(self) -> None:
         if not self.time_limit_s > 0:
             raise ValueError(f"time_limit_s must be positive, got {self.time_limit_s}")
         if not np.isfinite(self.latency_s) or self.latency_s < 0:
             raise ValueError(f"latency_s must be a finite number >= 0, got {self.latency_s}")
+        if self.actions_per_inference is not None and self.actions_per_inference < 1:
+            raise ValueError(f"actions_per_inference must be >= 1 or null, got {self.actions_per_inference}")
+        if self.inference_s != "measured" and not (isinstance(self.inference_s, (int, float))
+                                                   and np.isfinite(self.inference_s) and self.inference_s >= 0):
+            raise ValueError(f"inference_s must be 'measured' or a number of seconds >= 0, got {self.inference_s!r}")
+
+    def charged_inference_s(self, measured_s: float) -> float:
+        """Simulated seconds to charge for one inference that took `measured_s` of wall time."""
+        return measured_s if self.inference_s == "measured" else float(self.inference_s)
+
+    def next_observation(self, stamps: np.ndarray, kept: np.ndarray, now: float, period: float) -> float:
+        """When to observe again after handing over a chunk due at `stamps` (of which `kept` queued)."""
+        if not len(kept):
+            return now + period  # nothing to run: the arm holds for one period
+        due = stamps[min(self.actions_per_inference, len(stamps)) - 1] if self.actions_per_inference else stamps[kept[-1]]
+        return max(float(due), now)
 
 
 class StopKey:
@@ -100,8 +127,8 @@ def run_rollout(env, policy, shape_meta: Mapping[str, Any], case: int, cfg: Roll
         env.start_episode({"case": int(case), **dict(episode_meta or {})})
     t_start = env.clock.now()
     dt = float(env.control_period)
-    totals: Counter[str] = Counter({k: 0 for k in COUNT_KEYS})
-    n_steps, end = 0, "time_limit"
+    inference_s: list[float] = []
+    end = "time_limit"
     while True:
         obs = env.get_obs()
         success = _success(env)
@@ -115,16 +142,22 @@ def run_rollout(env, policy, shape_meta: Mapping[str, Any], case: int, cfg: Roll
             break
         batch = {k: torch.from_numpy(np.ascontiguousarray(v)).unsqueeze(0)
                  for k, v in raw_obs_to_policy_obs(obs, shape_meta).items()}
+        wall = time.perf_counter()
         actions = policy.predict_action(batch, generator=generator)["action"][0].cpu().numpy().astype(np.float64)
+        inference_s.append(time.perf_counter() - wall)
+        if charged := cfg.charged_inference_s(inference_s[-1]):
+            env.run_until(env.clock.now() + charged)  # the world and the queued actions run on meanwhile
         obs_time = float(np.asarray(obs["timestamp"])[-1])
-        stamps = action_timestamps(obs_time, len(actions), dt, cfg.latency_s)
-        counts = env.exec_actions(actions, stamps)  # returns once the chunk's last action is due
-        totals.update({k: int(counts.get(k, 0)) for k in COUNT_KEYS})
+        stamps = action_timestamps(obs_time, len(actions), dt, env.robot_action_latency_s + cfg.latency_s)
+        submitted = env.submit_actions(actions, stamps)
         if recorder is not None:
-            recorder.add_step(obs_time, stamps, actions, counts)
-        n_steps += 1
-    summary: dict[str, Any] = {"case": int(case), "seed": int(seed), "end": end, "policy_steps": n_steps,
-                               "duration_s": float(env.clock.now() - t_start), **totals}
+            recorder.add_step(obs_time, stamps, actions, submitted)
+        env.run_until(cfg.next_observation(stamps, submitted.kept, env.clock.now(), dt))
+    env.cancel_actions()
+    summary: dict[str, Any] = {"case": int(case), "seed": int(seed), "end": end, "policy_steps": len(inference_s),
+                               "duration_s": float(env.clock.now() - t_start), **env.stats.counts.as_dict(),
+                               "inference_ms_mean": 1e3 * float(np.mean(inference_s)) if inference_s else 0.0,
+                               "inference_ms_max": 1e3 * float(np.max(inference_s)) if inference_s else 0.0}
     episode = None
     if cfg.episodes_path:
         index = env.end_episode(save=True, success=bool(success),

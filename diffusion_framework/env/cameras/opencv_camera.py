@@ -4,10 +4,9 @@ from __future__ import annotations
 import threading
 
 import cv2
-import numpy as np
 
 from diffusion_framework.common.clock import Clock, WallClock
-from diffusion_framework.env.cameras.base import Camera, Frame
+from diffusion_framework.env.cameras.base import Camera, Frame, crop_to_aspect_and_resize
 
 
 class CameraError(RuntimeError):
@@ -15,7 +14,8 @@ class CameraError(RuntimeError):
 
 
 class OpenCVCamera(Camera):
-    """Frames resized to `resolution` (H, W), RGB, stamped `clock.now() - latency_s` when received.
+    """Frames centre-cropped to the aspect of `resolution` (H, W) and resized, RGB, stamped
+    `clock.now() - latency_s` when received.
 
     A device is read on a background thread that keeps only the newest frame (no stale driver
     buffer); a video file is read one frame per `read` (deterministic, for tests and replays) and
@@ -55,10 +55,7 @@ class OpenCVCamera(Camera):
             ok, bgr = self._cap.read()
         if not ok:
             return None
-        h, w = self.resolution
-        if bgr.shape[:2] != (h, w):
-            bgr = cv2.resize(bgr, (w, h), interpolation=cv2.INTER_AREA)
-        rgb = np.ascontiguousarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
+        rgb = cv2.cvtColor(crop_to_aspect_and_resize(bgr, self.resolution), cv2.COLOR_BGR2RGB)
         return Frame(self.clock.now() - self.latency_s, rgb)
 
     def _grab_one(self) -> None:

@@ -1,6 +1,8 @@
 """The simulated arm: drives the mocap end-effector target and the finger actuators of a Simulation."""
 from __future__ import annotations
 
+from collections import deque
+
 import numpy as np
 
 from diffusion_framework.env.robots.base import GripperPWM, Robot, RobotState
@@ -11,12 +13,22 @@ from diffusion_framework.sim.simulation import Simulation
 class SimRobot(Robot):
     """Targets are interpolated linearly from the current target to the new one by `at_time`, like a
     real controller's trajectory interpolation. The reported PWM is read back from the finger position
-    (so a held object shows as a PWM short of fully closed)."""
+    (so a held object shows as a PWM short of fully closed).
 
-    def __init__(self, sim: Simulation, pwm: GripperPWM | None = None):
+    `command_latency_s` makes the arm lag its commands as a real controller does: a command sent at
+    s takes effect at s + latency, and reaches its target at `at_time` + latency. Simulated time
+    must then advance through `step_until` (the env's SimClock does), which applies each delayed
+    command at its time.
+    """
+
+    def __init__(self, sim: Simulation, pwm: GripperPWM | None = None, command_latency_s: float = 0.0):
+        if not (np.isfinite(command_latency_s) and command_latency_s >= 0):
+            raise ValueError(f"SimRobot: command_latency_s must be >= 0, got {command_latency_s}")
         self.sim = sim
         self.pwm = pwm or GripperPWM()
+        self.command_latency_s = float(command_latency_s)
         self.connected = False
+        self._delayed: deque[tuple[float, np.ndarray, float, float]] = deque()  # (apply_at, pose, pwm, at_time)
 
     def connect(self) -> None:
         self.connected = True
@@ -27,11 +39,29 @@ class SimRobot(Robot):
         return RobotState(self.sim.time, np.concatenate([pos, rotvec]), self.pwm.from_closure(closure))
 
     def command(self, target_pose: np.ndarray, gripper_pwm: float, at_time: float) -> None:
-        target_pose = np.asarray(target_pose, float)
+        target_pose = np.asarray(target_pose, float).copy()
+        if self.command_latency_s == 0:
+            self._apply(target_pose, gripper_pwm, at_time)
+            return
+        if self._delayed and self._delayed[-1][0] > self.sim.time + self.command_latency_s + 1e-9:
+            self._delayed.clear()  # the simulation was reset since these were sent
+        self._delayed.append((self.sim.time + self.command_latency_s, target_pose, float(gripper_pwm),
+                              float(at_time) + self.command_latency_s))
+
+    def _apply(self, target_pose: np.ndarray, gripper_pwm: float, at_time: float) -> None:
         self.sim.set_eef_target(target_pose[:3], target_pose[3:6], at_time)
         self.sim.set_finger_opening((1.0 - self.pwm.to_closure(gripper_pwm)) * FINGER_TRAVEL)
 
+    def step_until(self, t: float) -> None:
+        """Advance the simulation to `t`, applying each delayed command when its time comes."""
+        while self._delayed and self._delayed[0][0] <= t + 1e-9:
+            apply_at, pose, pwm, at_time = self._delayed.popleft()
+            self.sim.step_until(apply_at)
+            self._apply(pose, pwm, at_time)
+        self.sim.step_until(t)
+
     def stop(self) -> None:
+        self._delayed.clear()
         self.sim.hold()
 
     def close(self) -> None:

@@ -1,0 +1,186 @@
+"""The real-time control loop: scheduling under latency (simulated and wall time), chunks handed over
+without blocking, the simulated arm's command latency, homing, the latency-faithful rollout."""
+import time
+
+import numpy as np
+import pytest
+
+from diffusion_framework.data.replay_buffer import ReplayBuffer
+from diffusion_framework.env import make_env
+from diffusion_framework.env.collection import CollectionSummary, run_episode
+from diffusion_framework.env.homing import HomeConfig, homing_path
+from diffusion_framework.env.teleop.base import Teleop, TeleopCommand, TeleopEvent
+from diffusion_framework.eval.rollout import action_timestamps
+from helpers_env import FakeArm, compose_collect, make_fake_env, ramp
+
+LATENCIES = [0.0, 0.05, 0.1, 0.15]
+
+
+class StreamTeleop(Teleop):
+    """Starts recording at its first read, moves the target +1 mm in x per read, saves at read `n`."""
+
+    def __init__(self, n: int):
+        self.n, self.i = n, 0
+
+    def reset(self, seed=None):
+        self.i = 0
+
+    def read(self, robot_state):
+        self.i += 1
+        events = {TeleopEvent.START} if self.i == 1 else {TeleopEvent.SAVE} if self.i == self.n else set()
+        target = np.r_[0.001 * self.i, 0.0, 0.2, 0.0, 0.0, 0.0]
+        return TeleopCommand(target, 1000.0, frozenset(events))
+
+
+def _collect_ten_ticks(env):
+    rb = ReplayBuffer.in_memory()
+    env._replay_buffer = rb
+    summary = CollectionSummary()
+    run_episode(env, StreamTeleop(10), 0, {"operator": "t"}, summary, seed=0, discard_failed=False, time_limit_s=60)
+    return summary, rb
+
+
+@pytest.mark.parametrize("wall", [False, True], ids=["sim_time", "wall_time"])
+@pytest.mark.parametrize("latency", LATENCIES)
+def test_collection_records_every_tick_under_any_latency(latency, wall):
+    env, arm, _ = make_fake_env(robot_action_latency_s=latency, wall=wall)
+    with env:
+        summary, rb = _collect_ten_ticks(env)
+    assert summary.saved == 1 and summary.counts.executed == 10 and summary.counts.dropped_stale == 0
+    episode = rb.get_episode(0)
+    np.testing.assert_allclose(episode["action"][:, 0], 0.001 * np.arange(1, 11), atol=1e-7)
+    sent, at = np.array(arm.sent_at), np.array([c[2] for c in arm.commands])
+    assert len(sent) == 10
+    # one command per control tick, each for one period ahead (the arm then lags it by the latency)
+    np.testing.assert_allclose(np.diff(sent), 0.1, atol=0 if not wall else 0.03)
+    np.testing.assert_allclose(at - sent, 0.1, atol=1e-9 if not wall else 0.03)
+
+
+@pytest.mark.parametrize("wall", [False, True], ids=["sim_time", "wall_time"])
+@pytest.mark.parametrize("latency, lost", [(0.0, 0), (0.05, 1), (0.1, 1), (0.15, 2)])
+def test_a_chunk_from_a_60ms_old_observation_loses_only_the_actions_already_too_late(latency, lost, wall):
+    env, arm, _ = make_fake_env(robot_action_latency_s=latency, wall=wall)
+    with env:
+        env.reset()
+        acts, _ = ramp(env, 8)
+        obs_time = float(env.get_obs()["timestamp"][-1])
+        env.clock.sleep_until(obs_time + 0.06) if wall else env.run_until(obs_time + 0.06)  # the policy thinks
+        stamps = action_timestamps(obs_time, 8, env.control_period, 0.0)
+        submitted = env.submit_actions(acts, stamps)
+        assert submitted.kept.tolist() == list(range(lost, 8))
+        assert submitted.counts.dropped_stale == lost
+        env.run_until(stamps[-1] + 0.01)
+        assert env.stats.counts.executed == 8 - lost and env.stats.counts.dropped_stale == lost
+    at, sent = np.array([c[2] for c in arm.commands]), np.array(arm.sent_at)
+    np.testing.assert_allclose(at, stamps[lost:] - latency)  # commanded `latency` ahead of each due time
+    np.testing.assert_allclose([c[0][0] for c in arm.commands], acts[lost:, 0])
+    assert np.all(sent < at) and np.all(at - sent <= 0.1 + (0.03 if wall else 1e-9))  # handed over in time
+
+
+def test_submit_returns_at_once_and_a_newer_chunk_replaces_the_unsent_rest():
+    env, arm, _ = make_fake_env(robot_action_latency_s=0.1, wall=True)
+    with env:
+        env.reset()
+        first, _ = ramp(env, 8)
+        now = env.clock.now()
+        start = time.perf_counter()
+        submitted = env.submit_actions(first, now + 0.1 + 0.1 * np.arange(1, 9))
+        assert time.perf_counter() - start < 0.05 and len(submitted.kept) == 8
+        time.sleep(0.35)  # the control thread sends while the caller does something else
+        sent_before = len(arm.commands)
+        assert 2 <= sent_before <= 6
+        second = first.copy()
+        second[:, 0] += 1.0  # recognisable (and clamped on the way to the robot)
+        second[2, 0] = np.nan
+        now = env.clock.now()
+        newer = env.submit_actions(second, np.r_[now - 0.5, now + 0.1 + 0.1 * np.arange(1, 8)])
+        assert newer.kept.tolist() == [1, 3, 4, 5, 6, 7]  # index 0 stale, index 2 non-finite
+        assert newer.counts.superseded == 8 - sent_before
+        assert newer.counts.rejected_nonfinite == 1 and newer.counts.dropped_stale == 1
+        env.run_until(now + 1.0)
+    xs = [c[0][0] for c in arm.commands]
+    assert len(xs) == sent_before + 6
+    assert all(x < 0.1 for x in xs[:sent_before]) and all(x > xs[sent_before - 1] for x in xs[sent_before:])
+
+
+def test_a_failing_robot_in_the_control_thread_stops_the_arm_and_reaches_the_caller():
+    env, arm, _ = make_fake_env(wall=True, fail_on_command=True)
+    with pytest.raises(RuntimeError, match="control thread failed.*cable unplugged"):
+        with env:
+            env.reset()
+            env.submit_actions(*ramp(env, 3))
+            env.run_until(env.clock.now() + 0.3)
+    assert arm.stops >= 1
+
+
+@pytest.mark.parametrize("latency", [0.0, 0.1])
+def test_the_simulated_arm_lags_its_commands_by_the_configured_latency(latency):
+    cfg = compose_collect(["operator=t", "env.render=false", f"env.latency.robot_action_s={latency}"])
+    with make_env(cfg.env, cfg.task) as env:
+        env.reset(case=0, seed=0)
+        x0 = env.robot_state().eef_pose[0]
+        acts, stamps = ramp(env, 1, step=0.02)
+        env.exec_actions(acts, stamps + latency)  # due one period + the latency from now
+        moved_by_due = env.robot_state().eef_pose[0] - x0
+        env.run_until(stamps[0] + latency + 0.3)
+        settled = env.robot_state().eef_pose[0] - x0
+    assert env.clock.now() == pytest.approx(0.4 + latency, abs=0.005)
+    assert settled == pytest.approx(0.02, abs=0.002)
+    assert moved_by_due == pytest.approx(0.02, abs=0.006)  # on target at the due time, not a latency late
+
+
+def test_simulated_command_latency_delays_the_motion():
+    moved = {}
+    for latency in (0.0, 0.1):
+        cfg = compose_collect(["operator=t", "env.render=false", f"env.latency.robot_action_s={latency}"])
+        with make_env(cfg.env, cfg.task) as env:
+            env.reset(case=0, seed=0)
+            x0 = env.robot_state().eef_pose[0]
+            env.robot.command(env.robot_state().eef_pose + [0.02, 0, 0, 0, 0, 0], 1000.0, env.clock.now() + 0.1)
+            env.run_until(0.1)
+            moved[latency] = env.robot_state().eef_pose[0] - x0
+    assert moved[0.0] > 0.012 and abs(moved[0.1]) < 0.002
+
+
+def test_homing_path_is_straight_and_respects_the_step_limits():
+    start, goal = np.r_[0.2, 0.1, 0.3, 0.0, 0.0, 0.0], np.r_[0.0, 0.0, 0.2, 0.0, 0.0, 0.8]
+    path = np.array(homing_path(start, goal, step_m=0.005, step_rad=0.05))
+    np.testing.assert_allclose(path[-1], goal, atol=1e-9)
+    steps = np.diff(np.vstack([start, path]), axis=0)
+    assert np.linalg.norm(steps[:, :3], axis=1).max() <= 0.005 + 1e-9
+    assert np.abs(steps[:, 5]).max() <= 0.05 + 1e-9 and len(path) == 49  # 0.2449 m / 5 mm; 0.8 rad / 0.05 = 16
+    directions = steps[:, :3] / np.linalg.norm(steps[:, :3], axis=1, keepdims=True)
+    np.testing.assert_allclose(directions, np.broadcast_to(directions[0], directions.shape), atol=1e-9)
+
+
+def test_home_moves_the_arm_slowly_through_the_safety_path_and_opens_the_gripper():
+    home = HomeConfig(pose=(0.0, 0.0, 0.2, 0.0, 0.0, 0.0), speed_m_s=0.05)
+    env, arm, _ = make_fake_env(home=home, pose=(0.25, 0.1, 0.3, 0.0, 0.0, 0.3))
+    arm.gripper = 2000.0
+    with env:
+        env.home()
+    targets = np.array([c[0] for c in arm.commands])
+    assert len(targets) >= 56  # 0.285 m at 5 mm per 0.1 s tick
+    assert np.linalg.norm(np.diff(targets[:, :3], axis=0), axis=1).max() <= 0.005 + 1e-9
+    np.testing.assert_allclose(arm.pose, home.pose, atol=1e-9)
+    assert {c[1] for c in arm.commands} == {1000.0}  # open
+
+
+class StuckArm(FakeArm):
+    def command(self, target_pose, gripper_pwm, at_time):
+        self.commands.append((np.asarray(target_pose, float), float(gripper_pwm), float(at_time)))
+
+
+def test_home_raises_and_stops_when_the_arm_does_not_get_there():
+    env, _, t = make_fake_env(home=HomeConfig(pose=(0.0, 0.0, 0.1, 0.0, 0.0, 0.0), timeout_s=1.0))
+    env.robot = StuckArm(t)
+    with pytest.raises(RuntimeError, match=r"not within 0.005 m .* of env.home.pose"):
+        env.home()
+    assert env.robot.stops == 1
+
+
+def test_home_config_names_bad_values():
+    with pytest.raises(ValueError, match="env.home.pose: expected 6 finite numbers"):
+        HomeConfig(pose=(0.0, 0.1))
+    with pytest.raises(ValueError, match="speeds must be > 0"):
+        HomeConfig(pose=(0,) * 6, speed_m_s=0.0)
