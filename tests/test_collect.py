@@ -174,3 +174,9 @@ def test_scripted_demos_can_end_once_the_task_is_done_instead_of_back_home(tmp_p
     home = np.asarray(SceneSpec.home)
     assert lengths["false"] < lengths["true"]
     assert np.linalg.norm(last_positions["true"] - home) < 0.02 < np.linalg.norm(last_positions["false"] - home)
+
+
+def test_a_negative_episode_count_is_refused_by_name(tmp_path):
+    cfg = compose_collect([f"dataset_path={tmp_path / 'x.zarr'}", "env.render=false", "operator=t", "n_episodes=-2"])
+    with pytest.raises(ValueError, match=r"n_episodes=-2: expected a whole number >= 1"):
+        run_collect(cfg)

@@ -203,3 +203,15 @@ def test_train_py_multirun_sweep(buffers, tmp_path):
     for arch in ("resnet18-transformer", "resnet34-transformer"):
         ckpts = tmp_path / "sweep" / "pick_place" / arch / "checkpoints"
         assert sorted(os.listdir(ckpts)) == ["epoch=0001.ckpt", "latest.ckpt"], arch
+
+
+@pytest.mark.parametrize("override, message", [
+    ("training.num_epochs=-3", r"training.num_epochs=-3: expected a number > 0"),
+    ("training.max_steps=0", r"training.max_steps=0: expected a number > 0"),
+    ("dataloader.batch_size=0", r"dataloader.batch_size=0: expected a number > 0"),
+])
+def test_a_budget_that_cannot_train_is_refused_by_name(override, message, tmp_path):
+    with pytest.raises(ValueError, match=message):
+        TrainDiffusionWorkspace(compose_train([*tiny_overrides([str(tmp_path / "none.zarr")]), override]),
+                                output_dir=str(tmp_path / "run"))
+    assert not (tmp_path / "run").exists()

@@ -79,10 +79,23 @@ def parameter_groups(model: DiffusionPolicy, weight_decay: float, denoiser_weigh
             {"params": no_decay, "weight_decay": 0.0}]
 
 
+POSITIVE_KEYS = ("training.num_epochs", "training.checkpoint_every", "dataloader.batch_size",
+                 "val_dataloader.batch_size")
+
+
+def check_budget(cfg: DictConfig) -> None:
+    """Counts and sizes a run cannot do without must be positive: one line naming the key."""
+    for key in (*POSITIVE_KEYS, *(("training.max_steps",) if cfg.training.max_steps is not None else ())):
+        value = OmegaConf.select(cfg, key)
+        if not isinstance(value, (int, float)) or isinstance(value, bool) or not value > 0:
+            raise ValueError(f"{key}={value!r}: expected a number > 0")
+
+
 class TrainDiffusionWorkspace(BaseWorkspace):
     """`run()` trains `cfg.policy` on the task's replay buffer(s) and writes checkpoints."""
 
     def __init__(self, cfg: DictConfig, output_dir: str | None = None):
+        check_budget(cfg)
         super().__init__(cfg, output_dir)
         seed_everything(cfg.seed)
         self.device = resolve_device(cfg.training.device)

@@ -52,14 +52,36 @@ def copy_checkpoint(src: str | os.PathLike, dst: str | os.PathLike) -> str:
     return dst
 
 
+class CheckpointError(ValueError):
+    """A checkpoint file that cannot be read, with what is wrong with it."""
+
+
+def _what_is_wrong(path: str) -> str:
+    """Why torch cannot read `path`: empty, cut short, or not a torch file at all."""
+    size = os.path.getsize(path)
+    if size == 0:
+        return "it is empty (0 bytes)"
+    with open(path, "rb") as f:
+        head = f.read(4)
+        f.seek(max(0, size - 65_557))  # a zip archive ends with its directory's end record
+        tail = f.read()
+    if head != b"PK\x03\x04":
+        return f"it is not a torch checkpoint (a zip archive); its first bytes are {head!r}"
+    if b"PK\x05\x06" not in tail:
+        return f"it looks truncated: a zip archive cut short at {size} bytes (copied or killed while being written?)"
+    return f"its {size} bytes are a zip archive torch cannot read"
+
+
 def load_checkpoint(path: str | os.PathLike, required: tuple[str, ...] = ("cfg", "model"),
                     map_location: str | torch.device = "cpu") -> dict[str, Any]:
     """Read a checkpoint written by `save_checkpoint`; `required` keys must be present."""
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise FileNotFoundError(f"checkpoint {path!r} does not exist")
-    # Our own files: they hold RNG states and configs, not only tensors.
-    payload = torch.load(path, map_location=map_location, weights_only=False)
+    try:  # our own files: they hold RNG states and configs, not only tensors
+        payload = torch.load(path, map_location=map_location, weights_only=False)
+    except Exception as err:  # noqa: BLE001 - unpickling raises many types; all mean "unreadable"
+        raise CheckpointError(f"checkpoint {path!r} cannot be read: {_what_is_wrong(path)} ({type(err).__name__})") from err
     if not isinstance(payload, dict):
         raise ValueError(f"checkpoint {path!r} holds a {type(payload).__name__}, expected a dict")
     missing = [k for k in required if k not in payload]

@@ -175,6 +175,8 @@ def collect(env: RobotEnv, teleop: Teleop, n_episodes: int, operator: str, *, st
     """
     if not operator or operator == "???":
         raise ValueError("collect: operator is required (e.g. operator=alice); it is stored with every episode")
+    if not isinstance(n_episodes, int) or n_episodes < 1:
+        raise ValueError(f"n_episodes={n_episodes!r}: expected a whole number >= 1")
     summary = CollectionSummary()
     n_cases = env.task.n_cases if env.task else 1
     time_limit = env.task.time_limit_s if env.task else float("inf")
