@@ -15,8 +15,8 @@ from omegaconf import OmegaConf
 from diffusion_framework.eval import report
 from diffusion_framework.eval.ballot import SimBallot, TrialForVote
 from diffusion_framework.eval.evaluate import eval_task, evaluate_heldout, heldout_trials_of
-from diffusion_framework.eval.report import CheckpointInfo, choose_best, write_report
-from diffusion_framework.eval.sweep import (HELDOUT_SEED_OFFSET, RolloutResult, find_checkpoints, plan,
+from diffusion_framework.eval.report import choose_best, write_report
+from diffusion_framework.eval.sweep import (HELDOUT_SEED_OFFSET, CheckpointInfo, RolloutResult, find_checkpoints, plan,
                                              run_heldout, run_sweep, trial_seed)
 from diffusion_framework.eval.votes import VoteStore
 from diffusion_framework.eval.vpr import Rate, TrialOutcome, vpr_table

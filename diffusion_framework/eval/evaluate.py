@@ -13,11 +13,11 @@ from typing import Any, Callable, Mapping
 from omegaconf import DictConfig, OmegaConf
 
 from diffusion_framework.eval.ballot import make_ballot
-from diffusion_framework.eval.report import (CheckpointInfo, architecture_label, choose_best, heldout_markdown,
-                                              markdown_table, write_report)
+from diffusion_framework.eval.report import (architecture_label, choose_best, heldout_markdown, markdown_table,
+                                              write_report)
 from diffusion_framework.eval.rollout import RolloutConfig, StopKey, run_rollout
-from diffusion_framework.eval.sweep import (RolloutResult, TrialSpec, find_checkpoints, planned_seeds, run_heldout,
-                                             run_sweep)
+from diffusion_framework.eval.sweep import (CheckpointInfo, RolloutResult, TrialSpec, find_checkpoints, planned_seeds,
+                                             run_heldout, run_sweep)
 from diffusion_framework.eval.votes import FILENAME, TrialKey, VoteStore
 from diffusion_framework.eval.vpr import VPRTable
 

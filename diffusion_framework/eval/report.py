@@ -18,15 +18,14 @@ import json
 import os
 import shutil
 import sys
-from dataclasses import dataclass
 from typing import Any, Mapping, Sequence
 
 from diffusion_framework.env.action_queue import COUNT_KEYS
+from diffusion_framework.eval.sweep import CheckpointInfo, heldout_name
 from diffusion_framework.eval.vpr import Rate, VPRTable, wilson_interval
 
 SUMMARY_KIND = "vpr_eval_summary"
 TRUE_SUCCESS = "true success (sim)"
-HELDOUT_SUFFIX = "@heldout"
 
 
 def small_sample_note(n_per_case: int | None) -> str:
@@ -40,25 +39,6 @@ def small_sample_note(n_per_case: int | None) -> str:
 ENCODER_LABELS = {"resnet18": "Res18", "resnet34": "Res34", "fpn_resnet34": "FPN"}
 DENOISER_LABELS = {"unet": "UNet", "transformer": "TF"}
 PAPER_ARCHITECTURES = ["Res18/UNet", "Res18/TF", "Res34/TF", "FPN/TF"]
-
-
-@dataclass(frozen=True)
-class CheckpointInfo:
-    """What the report needs to know about a checkpoint: its name, file and epoch."""
-
-    name: str
-    path: str
-    epoch: int | None
-
-
-def heldout_name(chosen: str) -> str:
-    """The name the chosen checkpoint's held-out trials are stored by: '<name>@heldout'."""
-    return chosen + HELDOUT_SUFFIX
-
-
-def heldout_checkpoint(chosen: CheckpointInfo) -> CheckpointInfo:
-    """The chosen checkpoint under its held-out name (same file and epoch)."""
-    return CheckpointInfo(name=heldout_name(chosen.name), path=chosen.path, epoch=chosen.epoch)
 
 
 def architecture_label(encoder: str | None, denoiser: str | None) -> str:

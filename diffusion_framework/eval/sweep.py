@@ -18,13 +18,32 @@ from typing import Any, Collection, Iterable, Protocol, Sequence
 from tqdm.auto import tqdm
 
 from diffusion_framework.eval.ballot import Ballot, TrialForVote, stable_int
-from diffusion_framework.eval.report import CheckpointInfo, heldout_checkpoint
 from diffusion_framework.eval.votes import TrialKey, VoteStore
 from diffusion_framework.eval.vpr import VPRTable, vpr_table
 
 _EPOCH = re.compile(r"epoch[=_-]?(\d+)", re.IGNORECASE)
 NOT_SWEPT = {"best.ckpt", "latest.ckpt", "last.ckpt"}
 HELDOUT_SEED_OFFSET = 1_000_003  # held-out trials derive their seeds from seed + this
+HELDOUT_SUFFIX = "@heldout"
+
+
+@dataclass(frozen=True)
+class CheckpointInfo:
+    """What the sweep and the report need to know about a checkpoint: its name, file and epoch."""
+
+    name: str
+    path: str
+    epoch: int | None
+
+
+def heldout_name(chosen: str) -> str:
+    """The name the chosen checkpoint's held-out trials are stored by: '<name>@heldout'."""
+    return chosen + HELDOUT_SUFFIX
+
+
+def heldout_checkpoint(chosen: CheckpointInfo) -> CheckpointInfo:
+    """The chosen checkpoint under its held-out name (same file and epoch)."""
+    return CheckpointInfo(name=heldout_name(chosen.name), path=chosen.path, epoch=chosen.epoch)
 
 
 def checkpoint_epoch(path: str) -> int | None:
