@@ -81,7 +81,8 @@ def load_checkpoint(path: str | os.PathLike, required: tuple[str, ...] = ("cfg",
     try:  # our own files: they hold RNG states and configs, not only tensors
         payload = torch.load(path, map_location=map_location, weights_only=False)
     except Exception as err:  # noqa: BLE001 - unpickling raises many types; all mean "unreadable"
-        raise CheckpointError(f"checkpoint {path!r} cannot be read: {_what_is_wrong(path)} ({type(err).__name__})") from err
+        raise CheckpointError(f"checkpoint {path!r} cannot be read: {_what_is_wrong(path)} "
+                              f"({type(err).__name__})") from err
     if not isinstance(payload, dict):
         raise ValueError(f"checkpoint {path!r} holds a {type(payload).__name__}, expected a dict")
     missing = [k for k in required if k not in payload]

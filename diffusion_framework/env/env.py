@@ -334,8 +334,9 @@ class RobotEnv:
                 plan.counts.superseded = len(self._queue)
                 self.stats.counts.add(plan.counts)
                 if self.stats.counts.rejected_nonfinite > self.safety.max_nonfinite_per_episode:
+                    limit = self.safety.max_nonfinite_per_episode
                     raise UnsafeActionError(f"{self.stats.counts.rejected_nonfinite} non-finite actions this episode "
-                                            f"(limit safety.max_nonfinite_per_episode={self.safety.max_nonfinite_per_episode})")
+                                            f"(limit safety.max_nonfinite_per_episode={limit})")
                 lead = self.robot_action_latency_s + self.control_period
                 self._queue = deque(
                     _Queued(max(now, t - lead), float(t), action, None if perturbations is None else perturbations[i])

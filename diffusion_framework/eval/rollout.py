@@ -68,8 +68,9 @@ class RolloutConfig:
         """When to observe again after handing over a chunk due at `stamps` (of which `kept` queued)."""
         if not len(kept):
             return now + period  # nothing to run: the arm holds for one period
-        due = stamps[min(self.actions_per_inference, len(stamps)) - 1] if self.actions_per_inference else stamps[kept[-1]]
-        return max(float(due), now)
+        if self.actions_per_inference:
+            return max(float(stamps[min(self.actions_per_inference, len(stamps)) - 1]), now)
+        return max(float(stamps[kept[-1]]), now)
 
 
 class StopKey:
