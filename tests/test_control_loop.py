@@ -51,9 +51,14 @@ def test_collection_records_every_tick_under_any_latency(latency, wall):
     np.testing.assert_allclose(episode["action"][:, 0], 0.001 * np.arange(1, 11), atol=1e-7)
     sent, at = np.array(arm.sent_at), np.array([c[2] for c in arm.commands])
     assert len(sent) == 10
-    # one command per control tick, each for one period ahead (the arm then lags it by the latency)
-    np.testing.assert_allclose(np.diff(sent), 0.1, atol=0 if not wall else 0.03)
-    np.testing.assert_allclose(at - sent, 0.1, atol=1e-9 if not wall else 0.03)
+    # one command per control tick, each for one period ahead (the arm then lags it by the latency);
+    # on the wall clock each tick may come a little late on a loaded machine, never early
+    if wall:
+        assert abs(np.median(np.diff(sent)) - 0.1) < 0.01 and np.all(np.diff(sent) > 0.05)
+        assert np.all(at - sent > 0) and np.all(at - sent <= 0.1 + 1e-3)
+    else:
+        np.testing.assert_allclose(np.diff(sent), 0.1, atol=1e-12)
+        np.testing.assert_allclose(at - sent, 0.1, atol=1e-9)
 
 
 @pytest.mark.parametrize("wall", [False, True], ids=["sim_time", "wall_time"])
@@ -200,3 +205,27 @@ def test_before_each_hardware_trial_the_arm_goes_home_then_the_person_confirms(m
     [(text, pose_when_asked)] = prompts
     assert "arrange case 2" in text
     np.testing.assert_allclose(pose_when_asked, [0.0, 0.0, 0.25, 0.0, 0.0, 0.0], atol=1e-9)  # home first
+
+
+def test_the_simulated_arm_reports_its_state_late_by_the_configured_latency():
+    """With env.latency.robot_obs_s the sim's state arrives that late, stamped on receipt (the env
+    then subtracts the same figure); a reset forgets the previous episode's states."""
+    seen = {}
+    for obs_latency in (0.0, 0.05):
+        cfg = compose_collect(["operator=t", "env.render=false", f"env.latency.robot_obs_s={obs_latency}"])
+        with make_env(cfg.env, cfg.task) as env:
+            for _ in range(2):  # the second episode must not see the first one's states
+                env.reset(case=0, seed=0)
+                robot, trace = env.robot, {}
+                robot.command(robot.get_state().eef_pose + [0.03, 0, 0, 0, 0, 0], 1000.0, 0.3)
+                for k in range(1, 101):  # every 4 ms physics step to 0.4 s
+                    robot.step_until(0.004 * k)
+                    state = robot.get_state()
+                    trace[k] = (state.timestamp, state.eef_pose[0])
+                seen.setdefault(obs_latency, []).append(trace)
+    assert seen[0.05][0] == seen[0.05][1]
+    fresh, late = seen[0.0][0], seen[0.05][0]
+    assert all(late[k][0] == fresh[k][0] for k in late)  # stamped when received
+    for k in range(20, 101):  # from 80 ms on, the late stream shows the newest state at least 50 ms old: 13 steps
+        assert late[k][1] == fresh[k - 13][1]
+    assert fresh[60][1] - fresh[47][1] > 0.003  # and that is a different state: the arm is moving then

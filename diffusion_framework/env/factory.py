@@ -82,7 +82,8 @@ def make_env(cfg_env, cfg_task, replay_buffer_path: str | None = None) -> RobotE
         from diffusion_framework.env.robots.sim_robot import SimRobot  # noqa: PLC0415
 
         world = make_world(cfg_env, cfg_task)
-        robot = SimRobot(world.sim, pwm, command_latency_s=float(latency.get("robot_action_s", 0.0)))
+        robot = SimRobot(world.sim, pwm, command_latency_s=float(latency.get("robot_action_s", 0.0)),
+                         state_latency_s=float(latency.get("robot_obs_s", 0.0)))
         clock = SimClock(lambda: world.sim.time, robot.step_until)
     elif "_target_" in robot_cfg:  # a hardware adapter: any Robot subclass, built by Hydra
         from hydra.utils import instantiate  # noqa: PLC0415

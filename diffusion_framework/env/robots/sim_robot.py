@@ -16,27 +16,46 @@ class SimRobot(Robot):
     (so a held object shows as a PWM short of fully closed).
 
     `command_latency_s` makes the arm lag its commands as a real controller does: a command sent at
-    s takes effect at s + latency, and reaches its target at `at_time` + latency. Simulated time
-    must then advance through `step_until` (the env's SimClock does), which applies each delayed
-    command at its time.
+    s takes effect at s + latency, and reaches its target at `at_time` + latency. `state_latency_s`
+    makes its state arrive late: `get_state` reports what was measured that long ago, stamped now,
+    as a robot's state stream stamped on receipt would. Simulated time must then advance through
+    `step_until` (the env's SimClock does), which applies each delayed command at its time and
+    measures the state at every physics step.
     """
 
-    def __init__(self, sim: Simulation, pwm: GripperPWM | None = None, command_latency_s: float = 0.0):
-        if not (np.isfinite(command_latency_s) and command_latency_s >= 0):
-            raise ValueError(f"SimRobot: command_latency_s must be >= 0, got {command_latency_s}")
+    def __init__(self, sim: Simulation, pwm: GripperPWM | None = None, command_latency_s: float = 0.0,
+                 state_latency_s: float = 0.0):
+        for name, value in (("command_latency_s", command_latency_s), ("state_latency_s", state_latency_s)):
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"SimRobot: {name} must be >= 0, got {value}")
         self.sim = sim
         self.pwm = pwm or GripperPWM()
         self.command_latency_s = float(command_latency_s)
+        self.state_latency_s = float(state_latency_s)
         self.connected = False
         self._delayed: deque[tuple[float, np.ndarray, float, float]] = deque()  # (apply_at, pose, pwm, at_time)
+        # with a state latency: the states measured at each physics step, as far back as the latency
+        self._measured: deque[RobotState] = deque(maxlen=int(state_latency_s / sim.model.opt.timestep) + 100)
 
     def connect(self) -> None:
         self.connected = True
 
-    def get_state(self) -> RobotState:
+    def _measure(self) -> RobotState:
         pos, rotvec = self.sim.eef_pose()
         closure = 1.0 - self.sim.finger_opening() / FINGER_TRAVEL
         return RobotState(self.sim.time, np.concatenate([pos, rotvec]), self.pwm.from_closure(closure))
+
+    def get_state(self) -> RobotState:
+        if not self.state_latency_s:
+            return self._measure()
+        now = self.sim.time
+        self._forget_if_reset()
+        if not self._measured:
+            self._measured.append(self._measure())
+        while len(self._measured) > 1 and self._measured[1].timestamp <= now - self.state_latency_s + 1e-9:
+            self._measured.popleft()
+        old = self._measured[0]
+        return RobotState(now, old.eef_pose, old.gripper_pwm)
 
     def command(self, target_pose: np.ndarray, gripper_pwm: float, at_time: float) -> None:
         target_pose = np.asarray(target_pose, float).copy()
@@ -56,9 +75,23 @@ class SimRobot(Robot):
         """Advance the simulation to `t`, applying each delayed command when its time comes."""
         while self._delayed and self._delayed[0][0] <= t + 1e-9:
             apply_at, pose, pwm, at_time = self._delayed.popleft()
-            self.sim.step_until(apply_at)
+            self._advance(apply_at)
             self._apply(pose, pwm, at_time)
-        self.sim.step_until(t)
+        self._advance(t)
+
+    def _advance(self, t: float) -> None:
+        if not self.state_latency_s:
+            self.sim.step_until(t)
+            return
+        dt = self.sim.model.opt.timestep
+        self._forget_if_reset()
+        while self.sim.time < t - 0.5 * dt:
+            self.sim.step_until(self.sim.time + dt)
+            self._measured.append(self._measure())
+
+    def _forget_if_reset(self) -> None:
+        if self._measured and self._measured[-1].timestamp > self.sim.time + 1e-9:
+            self._measured.clear()
 
     def stop(self) -> None:
         self._delayed.clear()
