@@ -212,7 +212,26 @@ def test_recorded_rows_match_what_get_obs_showed_at_each_tick():
         env.exec_actions(*ramp(env, 1))
     env.end_episode(save=True, success=False)
     ep = rb.get_episode(0)
-    np.testing.assert_allclose(ep["timestamp"], [s[0] for s in seen])
-    np.testing.assert_allclose(ep["timestamp"][1:], np.arange(1, 4) * 0.1 - 0.05)  # capture times
+    np.testing.assert_allclose(ep["timestamp"], np.arange(4) * 0.1, atol=1e-12)  # when each action was commanded
+    np.testing.assert_allclose([s[0] for s in seen][1:], np.arange(1, 4) * 0.1 - 0.05)  # its frames' capture times
     np.testing.assert_allclose(ep["robot_eef_pose"][:, 0], [s[1] for s in seen])
     np.testing.assert_array_equal(ep["camera_0"][:, 0, 0, 0], [s[2] for s in seen])
+
+
+class StalledCamera(LaggingCamera):
+    """Delivers the same frame (captured at 0) on every read, as a camera that froze."""
+
+    def read(self):
+        return Frame(0.0, np.zeros((4, 5, 3), np.uint8))
+
+
+def test_a_stalled_camera_repeats_its_frame_but_the_episode_still_saves():
+    rb = ReplayBuffer.in_memory()
+    env, _, _ = make_fake_env(cameras=lambda t: {"camera_0": StalledCamera(t, 0.0)}, replay_buffer=rb)
+    env.reset(case=0)
+    env.start_episode({"operator": "alice"})
+    env.exec_actions(*ramp(env, 5))
+    assert env.end_episode(save=True, success=False) == 0
+    ep = rb.get_episode(0)
+    assert len(ep["timestamp"]) == 5 and np.all(np.diff(ep["timestamp"]) > 0)
+    assert env.stats.repeated_frames >= 4

@@ -10,6 +10,9 @@
 #     'training.dataset_paths=[data/pick_place_100layouts.zarr]'
 #   python eval_real.py run_dir=<run> 'cases=[0,1,2,3,4,5,6,7,8,9]' heldout_trials=5               # seen layouts
 #   python eval_real.py run_dir=<run> 'cases=[0,1,2,3,4,5,6,7,8,9]' case_seed=1 eval_dir=<run>/eval_unseen
+# block_pick the same way (task=block_pick, n_episodes=100 into its own buffer); its demonstrations are
+# twice as long, so an epoch is ~510 steps: add training.checkpoint_every=10, and training.amp=true
+# (bf16, CPUs with AMX) trains the 20,000 steps in about 1.5 hours on one core (README).
 defaults:
   - cpu_demo
 training:

@@ -419,10 +419,9 @@ class RobotEnv:
         sent = clamp_target(executed, self._last_sent, self.safety)  # the limits hold for what the robot gets
         self.robot.command(sent, pwm, at_time)
         self._last_target, self._last_sent, self._last_pwm = target, sent, pwm
-        if self._recorder.active:  # the row is what get_obs()[-1] shows now, plus the command sent
-            t_obs = self._reference_times()[-1]
-            state, frames = self._aligned(t_obs)
-            self._recorder.add(t_obs, state, frames, np.concatenate([target, [pwm]]))
+        if self._recorder.active:  # the row: the command sent now, with what get_obs()[-1] shows now
+            state, frames = self._aligned(self._reference_times()[-1])
+            self._recorder.add(self.clock.now(), state, frames, np.concatenate([target, [pwm]]))
         self.stats.ticks += 1
 
     def hold_action(self) -> np.ndarray:

@@ -8,7 +8,9 @@ from diffusion_framework.env.robots.base import RobotState
 
 
 class EpisodeRecorder:
-    """Per control tick: the camera frames, the robot state, the commanded action (7,) and the time.
+    """Per control tick: the time an action was commanded, the action (7,), and the camera frames and
+    robot state that were newest then (a late or stalled camera repeats its frame; the times still
+    increase). Two commands at the same instant keep one row, the later one (it is what the arm got).
 
     Nothing touches the disk until `save`; the buffer's `add_episode` is the single crash-safe append,
     so an interrupted episode simply never appears.
@@ -32,7 +34,11 @@ class EpisodeRecorder:
     def add(self, timestamp: float, state: RobotState, frames: dict[str, Frame], action: np.ndarray) -> None:
         if not self.active:
             raise RuntimeError("EpisodeRecorder.add before start(meta)")
-        self._rows.append((float(timestamp), state, frames, np.asarray(action, np.float32).copy()))
+        row = (float(timestamp), state, frames, np.asarray(action, np.float32).copy())
+        if self._rows and row[0] <= self._rows[-1][0]:
+            self._rows[-1] = row
+        else:
+            self._rows.append(row)
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """The episode in the replay buffer's layout (contract keys, dtypes and shapes)."""
