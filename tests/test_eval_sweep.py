@@ -418,20 +418,29 @@ def test_latency_faithful_sim_charges_inference_and_reports_drops_per_trial(tiny
     """rollout.inference_s charges the policy's thinking to the simulated clock: with a 0.1 s arm
     latency and 0.25 s per inference, each 4-action chunk (due 0.2..0.5 s after its observation,
     commanded 0.1..0.4 s after it) arrives when its first two command times have passed; with 0 s
-    nothing is lost."""
+    nothing is lost. With 0.1 s camera latency on top, observations are 0.1 s old when taken (but
+    the first): three of four are lost, and the trial's episode and videos still save."""
+    from diffusion_framework.data.replay_buffer import ReplayBuffer
     from diffusion_framework.eval.evaluate import evaluate
 
     counts = {}
-    for inference_s in (0.0, 0.25, "measured"):
-        eval_dir = str(tmp_path / f"eval_{inference_s}")
+    cameras = {"env.cameras.latency_s": "{camera_0:0.1,camera_1:0.1}", "rollout.record_video": "true"}
+    for name, extra in (("none", {"rollout.inference_s": 0.0}), ("measured", {"rollout.inference_s": "measured"}),
+                        ("charged", {"rollout.inference_s": 0.25}),
+                        ("charged+cameras", {"rollout.inference_s": 0.25, **cameras})):
+        eval_dir = str(tmp_path / f"eval_{name}")
         evaluate(_compose_eval(eval_overrides(tiny_run, eval_dir, **{
             "cases": "[0]", "n_trials": 1, "checkpoints": f"['{tiny_run}/checkpoints/epoch=0002.ckpt']",
-            "rollout.inference_s": inference_s, "env.latency.robot_action_s": 0.1, "rollout.record_video": "false"})))
+            "env.latency.robot_action_s": 0.1, "rollout.record_video": "false", **extra})))
         [row] = list(csv.DictReader(open(os.path.join(eval_dir, "trials.csv"))))
         assert float(row["inference_ms_mean"]) > 0
-        counts[inference_s] = {k: int(row[k]) for k in ("dropped_stale", "executed", "policy_steps")}
+        counts[name] = {k: int(row[k]) for k in ("dropped_stale", "executed", "policy_steps")}
         assert "## What the robot did, per trial" in open(os.path.join(eval_dir, "report.md")).read()
-    assert counts[0.0]["dropped_stale"] == 0 and counts[0.0]["executed"] == 4 * counts[0.0]["policy_steps"]
-    charged = counts[0.25]
+    assert counts["none"]["dropped_stale"] == 0 and counts["none"]["executed"] == 4 * counts["none"]["policy_steps"]
+    charged = counts["charged"]
     assert charged["dropped_stale"] == charged["executed"] == 2 * charged["policy_steps"] > 0
     assert counts["measured"]["dropped_stale"] < charged["dropped_stale"]  # a tiny policy infers in << 0.25 s
+    late = counts["charged+cameras"]
+    assert late["dropped_stale"] == 3 * late["policy_steps"] - 1 and late["executed"] == late["policy_steps"] + 1
+    with ReplayBuffer.open(os.path.join(tmp_path, "eval_charged+cameras", "rollouts.zarr")) as rb:
+        assert rb.n_episodes == 1 and len(rb.get_episode(0, keys=["action"])["action"]) == late["executed"]
