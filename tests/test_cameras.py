@@ -18,18 +18,26 @@ from diffusion_framework.sim.world import make_world
 from helpers_env import ManualTime
 
 
+def _write_mjpg(path: str, frames) -> str:
+    """An MJPG .avi of 120x160 BGR frames at 10 fps, written by OpenCV itself."""
+    writer = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (160, 120))
+    assert writer.isOpened()
+    for frame in frames:
+        writer.write(frame)
+    writer.release()
+    return path
+
+
+def _square_at(k: int) -> np.ndarray:
+    img = np.zeros((120, 160, 3), np.uint8)
+    img[40:80, 10 * k:10 * k + 40] = (0, 0, 255)
+    return img
+
+
 @pytest.fixture(scope="module")
 def video_file(tmp_path_factory):
     """10 frames 120x160, frame k has a bright square at column 10k (BGR red)."""
-    path = str(tmp_path_factory.mktemp("video") / "clip.avi")
-    writer = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (160, 120))
-    assert writer.isOpened()
-    for k in range(10):
-        img = np.zeros((120, 160, 3), np.uint8)
-        img[40:80, 10 * k:10 * k + 40] = (0, 0, 255)
-        writer.write(img)
-    writer.release()
-    return path
+    return _write_mjpg(str(tmp_path_factory.mktemp("video") / "clip.avi"), [_square_at(k) for k in range(10)])
 
 
 def test_opencv_camera_reads_resizes_converts_and_stamps(video_file):
@@ -154,13 +162,7 @@ def test_crop_to_aspect_and_resize_crops_the_long_side():
 @pytest.fixture(scope="module")
 def bordered_video(tmp_path_factory):
     """3 frames 120x160 of `_bordered_disc` (written as BGR: the borders swap colour, the check doesn't care)."""
-    path = str(tmp_path_factory.mktemp("video") / "bordered.avi")
-    writer = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (160, 120))
-    assert writer.isOpened()
-    for _ in range(3):
-        writer.write(_bordered_disc(120, 160))
-    writer.release()
-    return path
+    return _write_mjpg(str(tmp_path_factory.mktemp("video") / "bordered.avi"), [_bordered_disc(120, 160)] * 3)
 
 
 def test_opencv_camera_crops_to_the_target_aspect(bordered_video):

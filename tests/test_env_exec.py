@@ -108,13 +108,19 @@ def test_obs_aligns_robot_state_to_each_frame_capture_time():
     np.testing.assert_array_equal(obs["camera_1"][:, 0, 0, 0], [2, 3, 4])  # newest at or before each time
 
 
-def test_recording_and_saving_one_episode_in_memory():
+def _record_ramp(camera, case: int = 0):
+    """Record and save one episode of a 5-action ramp seen by `camera(time)`; the buffer and the env."""
     rb = ReplayBuffer.in_memory()
-    env, arm, _ = make_fake_env(cameras=lambda t: {"camera_0": LaggingCamera(t, 0.0)}, replay_buffer=rb)
-    env.reset(case=2)
+    env, _, _ = make_fake_env(cameras=lambda t: {"camera_0": camera(t)}, replay_buffer=rb)
+    env.reset(case=case)
     env.start_episode({"operator": "alice"})
     env.exec_actions(*ramp(env, 5))
     assert env.end_episode(save=True, success=True) == 0
+    return rb, env
+
+
+def test_recording_and_saving_one_episode_in_memory():
+    rb, env = _record_ramp(lambda t: LaggingCamera(t, 0.0), case=2)
     ep, meta = rb.get_episode(0), rb.episode_meta(0)
     assert ep["action"].shape == (5, 7) and ep["camera_0"].shape == (5, 4, 5, 3)
     np.testing.assert_allclose(ep["timestamp"], np.arange(5) * 0.1, atol=1e-12)
@@ -226,12 +232,7 @@ class StalledCamera(LaggingCamera):
 
 
 def test_a_stalled_camera_repeats_its_frame_but_the_episode_still_saves():
-    rb = ReplayBuffer.in_memory()
-    env, _, _ = make_fake_env(cameras=lambda t: {"camera_0": StalledCamera(t, 0.0)}, replay_buffer=rb)
-    env.reset(case=0)
-    env.start_episode({"operator": "alice"})
-    env.exec_actions(*ramp(env, 5))
-    assert env.end_episode(save=True, success=False) == 0
+    rb, env = _record_ramp(lambda t: StalledCamera(t, 0.0))
     ep = rb.get_episode(0)
     assert len(ep["timestamp"]) == 5 and np.all(np.diff(ep["timestamp"]) > 0)
     assert env.stats.repeated_frames >= 4
