@@ -73,6 +73,13 @@ class FakeArm(Robot):
         pass
 
 
+class WallFakeArm(FakeArm):
+    """A FakeArm on unix time that Hydra can build (`env.robot._target_=helpers_env.WallFakeArm`)."""
+
+    def __init__(self):
+        super().__init__(WallTime())
+
+
 def make_fake_env(cameras=None, wall: bool = False, **kw):
     """A RobotEnv over a FakeArm on hand-moved time, or (`wall`) on the wall clock with the env's
     control thread as on hardware; `cameras(time)` builds its cameras."""

@@ -229,3 +229,64 @@ def test_the_simulated_arm_reports_its_state_late_by_the_configured_latency():
     for k in range(20, 101):  # from 80 ms on, the late stream shows the newest state at least 50 ms old: 13 steps
         assert late[k][1] == fresh[k - 13][1]
     assert fresh[60][1] - fresh[47][1] > 0.003  # and that is a different state: the arm is moving then
+
+
+def test_collect_py_on_the_real_env_path_records_every_tick(tmp_path):
+    """`collect.py env=real` as a person runs it, with conf/env/real.yaml's own 10 Hz and 0.1 s latency:
+    a Hydra-built arm adapter on unix time, two OpenCV cameras (video files), the keyboard teleop on a
+    real pseudo-terminal, the env's control thread. Every tick between start and save is recorded."""
+    import os
+    import pty
+    import subprocess
+    import sys
+    import threading
+
+    import cv2
+
+    from helpers_train import REPO_ROOT
+
+    video = str(tmp_path / "scene.avi")
+    writer = cv2.VideoWriter(video, cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (160, 120))
+    for k in range(300):
+        writer.write(np.full((120, 160, 3), k % 256, np.uint8))
+    writer.release()
+    data = tmp_path / "real.zarr"
+    master, slave = pty.openpty()
+    cmd = [sys.executable, "collect.py", "env=real", "env.robot._target_=helpers_env.WallFakeArm",
+           "camera@env.cameras=opencv", f"env.cameras.sources.camera_0={video}",
+           f"env.cameras.sources.camera_1={video}", "task.image_size=[32,32]", "teleop=keyboard",
+           "operator=alice", "n_episodes=1", f"dataset_path={data}", "progress=false",
+           f"hydra.run.dir={tmp_path / 'hydra'}"]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([os.path.join(REPO_ROOT, "tests"), REPO_ROOT])}
+    proc = subprocess.Popen(cmd, cwd=REPO_ROOT, stdin=slave, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            env=env)
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(iter(proc.stdout.readline, b"")), daemon=True)
+    reader.start()
+    try:
+        deadline = time.time() + 120
+        while not any(b"start episode" in line for line in lines) and time.time() < deadline:
+            time.sleep(0.1)  # until the keyboard's help is printed: the terminal is about to enter cbreak mode
+        time.sleep(1.0)
+        os.write(master, b"n")  # start recording
+        time.sleep(1.0)
+        os.write(master, b"www")  # jog +x while recording
+        time.sleep(1.0)
+        os.write(master, b"v")  # save
+        proc.wait(timeout=60)
+        reader.join(timeout=10)
+    finally:
+        proc.kill()
+        os.close(master)
+        os.close(slave)
+    text = b"".join(lines).decode(errors="replace")
+    assert proc.returncode == 0, text
+    with ReplayBuffer.open(data) as rb:
+        assert rb.n_episodes == 1, text
+        episode, meta = rb.get_episode(0), rb.episode_meta(0)
+    rows = len(episode["action"])
+    assert 15 <= rows <= 30  # about 2 s at 10 Hz
+    assert meta["action_counts"]["executed"] == rows and meta["action_counts"]["dropped_stale"] == 0
+    assert abs(np.median(np.diff(episode["timestamp"])) - 0.1) < 0.01
+    assert episode["camera_0"].shape[1:] == (32, 32, 3)
+    np.testing.assert_allclose(episode["action"][-1, 0] - episode["action"][0, 0], 0.03, atol=1e-6)  # three jogs
