@@ -192,7 +192,7 @@ def test_home_config_names_bad_values():
 
 
 def test_before_each_hardware_trial_the_arm_goes_home_then_the_person_confirms(monkeypatch):
-    from diffusion_framework.eval.evaluate import hardware_ready
+    from diffusion_framework.eval.evaluate import arrange_each_case
     from diffusion_framework.eval.sweep import TrialSpec
     from diffusion_framework.eval.votes import TrialKey
 
@@ -201,7 +201,7 @@ def test_before_each_hardware_trial_the_arm_goes_home_then_the_person_confirms(m
     monkeypatch.setattr("builtins.input", lambda text: prompts.append((text, arm.pose.copy())))
     spec = TrialSpec(key=TrialKey("epoch=0001", 2, 0), attempt=1, seed=0, checkpoint=None, record_dir=None)
     with env:
-        hardware_ready(env)(spec)
+        arrange_each_case(env)(spec)
     [(text, pose_when_asked)] = prompts
     assert "arrange case 2" in text
     np.testing.assert_allclose(pose_when_asked, [0.0, 0.0, 0.25, 0.0, 0.0, 0.0], atol=1e-9)  # home first

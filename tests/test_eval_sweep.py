@@ -329,7 +329,7 @@ def test_tiny_sweep_on_sim_writes_report_tables_plot_and_best(tiny_run, tmp_path
 
     def spy_make_env(*args, **kwargs):
         env = real_make_env(*args, **kwargs)
-        built.append(env.world.task)
+        built.append(env.scene.world.task)
         return env
 
     real_make_env = factory.make_env

@@ -127,12 +127,10 @@ def main(argv: list[str] | None = None) -> LatencyEstimate:
     with initialize_config_dir(config_dir=os.path.abspath(CONF_DIR), version_base="1.3"):
         cfg = compose(config_name="collect", overrides=["operator=calibrate", *overrides])
     with make_env(cfg.env, cfg.task) as env:
-        if env.world is not None:
-            env.reset(case=0, seed=0)
-        else:
-            env.home()
+        env.home()  # hardware: where the arm is free to move; the sim has no home pose and resets
+        env.reset(case=0, seed=0)
         estimate = measure_latency(env)
-        out = out or (MEASURED_LATENCY_FILE if env.world is None else None)
+        out = out or (None if env.scene.simulated else MEASURED_LATENCY_FILE)
     if out:
         os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
         with open(out, "w") as f:

@@ -114,10 +114,10 @@ def run_episode(env: RobotEnv, teleop: Teleop, case: int, meta: dict, summary: C
     may move the arm before pressing start; record until save, discard, quit or the task's time
     limit; then save or discard and update `summary`. `check_interrupt` runs before every tick (it
     raises KeyboardInterrupt to stop)."""
+    env.home()  # where a home pose is configured (hardware); the sim resets instead
     env.reset(case, seed=seed)
-    if env.world is None:  # hardware: a person arranges the case while the arm waits at home
-        env.home()
-        tqdm.write(f"case {case}: arrange it, then start recording")
+    if prompt := env.scene.prompt(case):  # hardware: a person arranges the case while the arm waits
+        tqdm.write(f"{prompt}, then start recording")
     teleop.reset(seed=seed)
     marked_success, outcome = False, None
     t0 = wall0 = 0.0

@@ -17,6 +17,7 @@ from diffusion_framework.env.homing import HomeConfig, homing_path
 from diffusion_framework.env.recorder import EpisodeRecorder
 from diffusion_framework.env.robots.base import Robot, RobotState
 from diffusion_framework.env.safety import SafetyLimits, UnsafeActionError, clamp_pwm, clamp_target
+from diffusion_framework.env.scene import OperatorScene, Scene
 
 log = logging.getLogger(__name__)
 
@@ -68,9 +69,9 @@ class RobotEnv:
     """`reset(case) -> obs`, `get_obs()`, `submit_actions` / `run_until` (or the blocking
     `exec_actions`), `home()`, recording, safety.
 
-    `world` is the simulation's task world (reset to a case, success predicate) or None on hardware,
-    where a person arranges the case and judges success. Every control tick the env polls the robot
-    state and each camera into short timestamped histories; `get_obs` aligns the robot state to each
+    `scene` puts the table in a case and judges success: the simulation's `SimScene`, or on hardware
+    an `OperatorScene` (a person arranges the case, people judge success). Every control tick the
+    env polls the robot state and each camera into short timestamped histories; `get_obs` aligns the robot state to each
     frame's capture time. Queued actions are sent at their times by whoever runs the loop: the
     caller's `run_until` (simulation: time stands still in between) or, with `control_thread`
     (hardware), a thread of the env's own, so the arm keeps moving while the policy thinks.
@@ -78,13 +79,14 @@ class RobotEnv:
 
     def __init__(self, robot: Robot, cameras: dict[str, Camera], clock: Clock, *, control_hz: float = 10.0,
                  n_obs_steps: int = 2, action_horizon_s: float = 2.0, robot_action_latency_s: float = 0.0,
-                 robot_obs_latency_s: float = 0.0, safety: SafetyLimits | None = None, world=None,
+                 robot_obs_latency_s: float = 0.0, safety: SafetyLimits | None = None, scene: Scene | None = None,
                  task: TaskInfo | None = None, replay_buffer=None, camera_setup: str = "default",
                  seed: int = 0, history_len: int = 64, home: HomeConfig | None = None,
                  control_thread: bool = False):
         if control_hz <= 0 or n_obs_steps < 1:
             raise ValueError(f"RobotEnv: need control_hz > 0 and n_obs_steps >= 1, got {control_hz}, {n_obs_steps}")
-        self.robot, self.cameras, self.clock, self.world = robot, dict(cameras), clock, world
+        self.robot, self.cameras, self.clock = robot, dict(cameras), clock
+        self.scene = scene or OperatorScene()
         self.control_period = 1.0 / control_hz
         self.n_obs_steps = int(n_obs_steps)
         self.action_horizon_s = float(action_horizon_s)
@@ -212,15 +214,11 @@ class RobotEnv:
 
     # ---- episodes ----------------------------------------------------------------------------
     def reset(self, case: int | None = None, seed: int | None = None) -> dict[str, np.ndarray]:
-        """Put the world in `case` (simulation) and start fresh histories; returns the first obs."""
+        """Put the scene in `case` (simulation) and start fresh histories; returns the first obs."""
         if self._recorder.active:
             self._recorder.discard()
         self.case = case
-        if self.world is not None:
-            if case is None:
-                raise ValueError("RobotEnv.reset: the simulation needs a case index")
-            episode_seed = seed if seed is not None else self.seed * 100_003 + self._episodes_reset
-            self.world.reset(case, episode_seed)
+        self.scene.reset(case, seed if seed is not None else self.seed * 100_003 + self._episodes_reset)
         self._episodes_reset += 1
         self._begin()
         return self.get_obs()
@@ -281,7 +279,7 @@ class RobotEnv:
     def end_episode(self, save: bool, success: bool | None = None, extra_meta: dict | None = None) -> int | None:
         """Stop recording; with `save`, append the episode to the replay buffer and return its index.
 
-        `success` defaults to the world's success predicate (simulation) or False.
+        `success` defaults to the scene's success predicate (simulation) or False.
         """
         if not self._recorder.active:
             raise RuntimeError("RobotEnv.end_episode without start_episode")
@@ -292,14 +290,14 @@ class RobotEnv:
             self._recorder.discard()
             return None
         if success is None:
-            success = bool(self.is_success()) if self.world is not None else False
+            success = bool(self.is_success())  # None (nobody knows) is saved as False
         meta = {"success": bool(success), **stats_meta, **(extra_meta or {})}
         if self._replay_buffer is None:
             raise RuntimeError("RobotEnv: no replay buffer configured (make_env(..., replay_buffer_path=...))")
         return self._recorder.save(self._replay_buffer, meta)
 
     def is_success(self) -> bool | None:
-        return self.world.is_success() if self.world is not None else None
+        return self.scene.is_success()
 
     # ---- actions -----------------------------------------------------------------------------
     def next_due_time(self) -> float:
@@ -440,8 +438,7 @@ class RobotEnv:
             for cam in self.cameras.values():
                 cam.stop()
             self.robot.close()
-            if self.world is not None:
-                self.world.close()
+            self.scene.close()
             if self._owns_buffer:  # release the writer lock
                 self._replay_buffer.close()
 

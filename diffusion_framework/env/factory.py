@@ -9,6 +9,7 @@ from diffusion_framework.env.env import RobotEnv, TaskInfo
 from diffusion_framework.env.homing import HomeConfig
 from diffusion_framework.env.robots.base import GripperPWM
 from diffusion_framework.env.safety import SafetyLimits
+from diffusion_framework.env.scene import OperatorScene, SimScene
 from diffusion_framework.env.teleop.base import Teleop
 
 
@@ -77,32 +78,33 @@ def make_env(cfg_env, cfg_task, replay_buffer_path: str | None = None) -> RobotE
     cams_cfg = _require(env, "cameras", "env config")
     pwm = GripperPWM(**robot_cfg.get("gripper_pwm", {}))
     latency = env.get("latency", {})
-    world = None
+    sim = None
     if robot_cfg.get("type") == "sim":
         from diffusion_framework.env.robots.sim_robot import SimRobot  # noqa: PLC0415
 
-        world = make_world(cfg_env, cfg_task)
-        robot = SimRobot(world.sim, pwm, command_latency_s=float(latency.get("robot_action_s", 0.0)),
+        scene = SimScene(make_world(cfg_env, cfg_task))
+        sim = scene.world.sim
+        robot = SimRobot(sim, pwm, command_latency_s=float(latency.get("robot_action_s", 0.0)),
                          state_latency_s=float(latency.get("robot_obs_s", 0.0)))
-        clock = SimClock(lambda: world.sim.time, robot.step_until)
+        clock = SimClock(lambda: sim.time, robot.step_until)
     elif "_target_" in robot_cfg:  # a hardware adapter: any Robot subclass, built by Hydra
         from hydra.utils import instantiate  # noqa: PLC0415
 
         robot = instantiate({k: v for k, v in robot_cfg.items() if k != "type"})
-        clock = WallClock()
+        clock, scene = WallClock(), OperatorScene()
     else:
         raise ValueError(f"robot config: type {robot_cfg.get('type')!r} is not 'sim' and has no _target_ "
                          "(the class of your Robot adapter)")
-    cameras = _make_cameras(cams_cfg, tuple(task["image_size"]), clock, world.sim if world else None)
+    cameras = _make_cameras(cams_cfg, tuple(task["image_size"]), clock, sim)
     return RobotEnv(robot, cameras, clock, control_hz=float(env.get("control_hz", 10)),
                     n_obs_steps=int(env.get("n_obs_steps", 2)),
                     action_horizon_s=float(env.get("action_horizon_s", 2.0)),
                     robot_action_latency_s=float(latency.get("robot_action_s", 0.0)),
                     robot_obs_latency_s=float(latency.get("robot_obs_s", 0.0)),
-                    safety=SafetyLimits(**env.get("safety", {})), world=world, task=_task_info(task),
+                    safety=SafetyLimits(**env.get("safety", {})), scene=scene, task=_task_info(task),
                     replay_buffer=replay_buffer_path, camera_setup=str(cams_cfg.get("setup", "default")),
                     seed=int(env.get("seed", 0)), home=HomeConfig(**env.get("home", {})),
-                    control_thread=world is None)
+                    control_thread=isinstance(clock, WallClock))
 
 
 def make_teleop(cfg_teleop, env: RobotEnv) -> Teleop:
@@ -111,9 +113,9 @@ def make_teleop(cfg_teleop, env: RobotEnv) -> Teleop:
     if kind == "scripted":
         from diffusion_framework.env.teleop.scripted import ScriptedTeleop  # noqa: PLC0415
 
-        if env.world is None:
+        if not isinstance(env.scene, SimScene):
             raise ValueError("teleop=scripted needs the simulation (env=sim): the expert reads true object poses")
-        return ScriptedTeleop(env.world, env.robot.pwm, env.control_period, seed=int(teleop.get("seed", 0)),
+        return ScriptedTeleop(env.scene.world, env.robot.pwm, env.control_period, seed=int(teleop.get("seed", 0)),
                               noise_std_m=float(teleop.get("noise_std_m", 0.0)),
                               noise_time_s=float(teleop.get("noise_time_s", 0.8)),
                               return_home=bool(teleop.get("return_home", True)))

@@ -134,13 +134,16 @@ class PolicyTrialRunner:
                                should_stop=stop if self.stop_key else None)
 
 
-def hardware_ready(env) -> Callable[[TrialSpec], None]:
-    """Before each trial on hardware: the arm goes home, then the person arranging the case confirms."""
+def arrange_each_case(env) -> Callable[[TrialSpec], None]:
+    """Before each trial: the arm goes home (where a home pose is configured), then, where the scene
+    asks for it (hardware), the person arranging the case confirms."""
 
     def ready(spec: TrialSpec) -> None:
         env.home()
-        input(f"\n{spec.key}: arrange case {spec.key.case}, then press Enter to start the robot "
-              "(press the stop key to end the trial early) ")
+        prompt = env.scene.prompt(spec.key.case)
+        if prompt:
+            input(f"\n{spec.key}: {prompt}, then press Enter to start the robot "
+                  "(press the stop key to end the trial early) ")
     return ready
 
 
@@ -185,7 +188,7 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
 
     episodes_path = os.path.join(eval_dir, "rollouts.zarr") if cfg.rollout.record_video else None
     with make_env(env_cfg, task_cfg, replay_buffer_path=episodes_path) as env:
-        if layouts and env.world is None:
+        if layouts and not env.scene.simulated:
             raise ValueError(f"case_seed={layouts['case_seed']}: only the simulation (env=sim) draws layouts; "
                              "on hardware set case_seed=null")
         task = env.task
@@ -193,13 +196,13 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
         bad = [c for c in cases if not 0 <= int(c) < task.n_cases]
         if bad:
             raise ValueError(f"cases={cases}: {bad} not in 0..{task.n_cases - 1} (task {task.name})")
-        rollout = rollout_config(cfg.rollout, task.time_limit_s, episodes_path, simulated=env.world is not None)
+        rollout = rollout_config(cfg.rollout, task.time_limit_s, episodes_path, simulated=env.scene.simulated)
         protocol = {"seed": int(cfg.seed), "ballot": _plain(cfg.ballot), "policy": _plain(pcfg),
                     "time_limit_s": rollout.time_limit_s, "latency_s": rollout.latency_s,
                     **optional_timing(rollout),
                     "env": _plain(env_cfg), **optional_protocol(heldout_trials, layouts)}
         runner = PolicyTrialRunner(env, load, rollout, _plain(train_cfg.task.shape_meta), stop_key=cfg.stop_key,
-                                   ready=hardware_ready(env) if env.world is None else None)
+                                   ready=arrange_each_case(env))
         ballot = make_ballot(_plain(cfg.ballot), evaluators)
         log.info("evaluating %d checkpoints x %d cases x %d trials into %s",
                  len(checkpoints), len(cases), cfg.n_trials, eval_dir)
