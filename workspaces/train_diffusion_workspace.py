@@ -18,6 +18,7 @@ from tqdm.auto import tqdm
 
 from diffusion_framework.common.checkpoint import load_checkpoint
 from diffusion_framework.common.logging import RunLogger
+from diffusion_framework.data.contract import POSITION, PWM
 from diffusion_framework.data.dataset import EpisodeDataset
 from diffusion_framework.model.ema import EMA
 from diffusion_framework.policy.diffusion_policy import DiffusionPolicy
@@ -221,8 +222,8 @@ class TrainDiffusionWorkspace(BaseWorkspace):
                 if i < self.cfg.training.val_mse_batches:
                     diff = policy.predict_action(batch["obs"])["action_pred"].float() - batch["action"]
                     errors["val_action_mse"].append(torch.mean(diff ** 2).item())
-                    errors["val_position_error_m"].append(diff[..., :3].norm(dim=-1).mean().item())
-                    errors["val_gripper_error_pwm"].append(diff[..., -1].abs().mean().item())
+                    errors["val_position_error_m"].append(diff[..., POSITION].norm(dim=-1).mean().item())
+                    errors["val_gripper_error_pwm"].append(diff[..., PWM].abs().mean().item())
         return {"val_loss": float(np.mean(losses)), **{k: float(np.mean(v)) for k, v in errors.items()}}
 
     def setup(self) -> None:

@@ -45,6 +45,7 @@ import zarr
 from tqdm.auto import tqdm
 
 from diffusion_framework.data.codecs import ChunkReader, NumpyReader, describe_codecs, image_encoding, lowdim_encoding
+from diffusion_framework.data.contract import ACTION_DIM
 
 FORMAT_NAME = "diffusion_framework.replay_buffer"
 FORMAT_VERSION = 1
@@ -55,7 +56,7 @@ KNOWN_KEYS: dict[str, tuple[np.dtype, tuple[int, ...]]] = {
     "timestamp": (np.dtype(np.float64), ()),
     "robot_eef_pose": (np.dtype(np.float32), (6,)),
     "robot_gripper_pwm": (np.dtype(np.float32), (1,)),
-    "action": (np.dtype(np.float32), (7,)),
+    "action": (np.dtype(np.float32), (ACTION_DIM,)),
 }
 IMAGE_PREFIX = "camera_"
 REQUIRED_META: dict[str, type] = {

@@ -5,6 +5,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from diffusion_framework.data.contract import ACTION_DIM
 from diffusion_framework.env.safety import is_finite_action
 
 COUNT_KEYS = ("executed", "dropped_stale", "dropped_horizon", "rejected_nonfinite", "superseded")
@@ -39,7 +40,7 @@ class ActionCounts:
 @dataclass
 class ScheduledActions:
     timestamps: np.ndarray  # (M,) ascending, unique
-    actions: np.ndarray  # (M, 7)
+    actions: np.ndarray  # (M, ACTION_DIM)
     indices: np.ndarray  # (M,) the position of each kept action in the input
     counts: ActionCounts = field(default_factory=ActionCounts)
 
@@ -55,8 +56,8 @@ def schedule_actions(actions: np.ndarray, timestamps: np.ndarray, now: float, ho
     """
     actions = np.asarray(actions, dtype=np.float64)
     timestamps = np.asarray(timestamps, dtype=np.float64)
-    if actions.ndim != 2 or actions.shape[1] != 7:
-        raise ValueError(f"exec_actions: actions must have shape (N, 7) (pose 6 + PWM), got {actions.shape}")
+    if actions.ndim != 2 or actions.shape[1] != ACTION_DIM:
+        raise ValueError(f"exec_actions: actions must have shape (N, {ACTION_DIM}) (pose 6 + PWM), got {actions.shape}")
     if timestamps.shape != (actions.shape[0],):
         raise ValueError(f"exec_actions: timestamps must have shape ({actions.shape[0]},), got {timestamps.shape}")
     counts = ActionCounts()
@@ -74,5 +75,5 @@ def schedule_actions(actions: np.ndarray, timestamps: np.ndarray, now: float, ho
             keep[float(t)] = i
     ts = np.array(sorted(keep), dtype=np.float64)
     indices = np.array([keep[t] for t in ts], dtype=np.int64)
-    acts = actions[indices] if len(ts) else np.zeros((0, 7))
+    acts = actions[indices] if len(ts) else np.zeros((0, ACTION_DIM))
     return ScheduledActions(ts, acts, indices, counts)

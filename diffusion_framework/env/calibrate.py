@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from diffusion_framework.data.contract import POSITION
 from diffusion_framework.env.safety import clamp_target
 
 CROSSING_FRACTION = 0.5  # midpoints: less sensitive than onsets to how image change grows with motion
@@ -74,7 +75,7 @@ def _sample_move(env, target: np.ndarray, move_s: float, sample_s: float, durati
         clock.sleep_until(t)
         state = robot.get_state()
         times.append(state.timestamp)
-        xs.append(float(np.dot(state.eef_pose[:3], [1.0, 0.0, 0.0])))
+        xs.append(float(state.eef_pose[POSITION][0]))
         now = clock.now()
         for name, cam in env.cameras.items():
             received, images = frames[name]

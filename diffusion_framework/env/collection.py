@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from tqdm import tqdm
 
+from diffusion_framework.data.contract import POSE, PWM
 from diffusion_framework.env.action_queue import ActionCounts
 from diffusion_framework.env.env import RobotEnv
 from diffusion_framework.env.teleop.base import Teleop, TeleopEvent
@@ -93,8 +94,8 @@ def _read_action(env: RobotEnv, teleop: Teleop) -> tuple[np.ndarray, np.ndarray 
     cmd = teleop.read(env.robot_state())
     action = env.hold_action()
     if cmd.target_pose is not None:
-        action[:6] = cmd.target_pose
-    action[6] = cmd.gripper_pwm
+        action[POSE] = cmd.target_pose
+    action[PWM] = cmd.gripper_pwm
     return action, cmd.perturbation, cmd.events
 
 

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from diffusion_framework.common.clock import Clock
+from diffusion_framework.data.contract import POSE, POSITION, PWM, ROTATION
 from diffusion_framework.env.action_queue import ActionCounts, schedule_actions
 from diffusion_framework.env.cameras.base import Camera, Frame
 from diffusion_framework.env.homing import HomeConfig, homing_path
@@ -411,9 +412,9 @@ class RobotEnv:
             self.stats.counts.executed += 1
 
     def _send(self, action: np.ndarray, at_time: float, perturbation: np.ndarray | None = None) -> None:
-        target = clamp_target(action[:6], self._last_target, self.safety)  # what is recorded
-        pwm = clamp_pwm(action[6], self.robot.pwm.low, self.robot.pwm.high)
-        executed = target if perturbation is None else np.concatenate([target[:3] + perturbation, target[3:]])
+        target = clamp_target(action[POSE], self._last_target, self.safety)  # what is recorded
+        pwm = clamp_pwm(action[PWM], self.robot.pwm.low, self.robot.pwm.high)
+        executed = target if perturbation is None else np.concatenate([target[POSITION] + perturbation, target[ROTATION]])
         sent = clamp_target(executed, self._last_sent, self.safety)  # the limits hold for what the robot gets
         self.robot.command(sent, pwm, at_time)
         self._last_target, self._last_sent, self._last_pwm = target, sent, pwm

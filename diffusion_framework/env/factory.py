@@ -4,6 +4,7 @@ from __future__ import annotations
 from typing import Any, Mapping
 
 from diffusion_framework.common.clock import SimClock, WallClock
+from diffusion_framework.data.contract import CAMERA_KEYS
 from diffusion_framework.env.cameras.base import Camera
 from diffusion_framework.env.env import RobotEnv, TaskInfo
 from diffusion_framework.env.homing import HomeConfig
@@ -56,18 +57,18 @@ def _make_cameras(cams: dict, image_size, clock, sim=None) -> dict[str, Camera]:
     if kind == "sim":
         from diffusion_framework.env.cameras.sim_camera import SimCamera  # noqa: PLC0415
 
-        return {} if not sim.can_render else {k: SimCamera(sim, k, latency.get(k, 0.0)) for k in ("camera_0", "camera_1")}
+        return {} if not sim.can_render else {k: SimCamera(sim, k, latency.get(k, 0.0)) for k in CAMERA_KEYS}
     if kind == "opencv":
         from diffusion_framework.env.cameras.opencv_camera import OpenCVCamera  # noqa: PLC0415
 
         sources = _require(cams, "sources", "camera config (opencv)")
-        return {k: OpenCVCamera(sources[k], image_size, latency.get(k, 0.0), clock) for k in ("camera_0", "camera_1")}
+        return {k: OpenCVCamera(sources[k], image_size, latency.get(k, 0.0), clock) for k in CAMERA_KEYS}
     if kind == "realsense":
         from diffusion_framework.env.cameras.realsense_camera import RealSenseCamera  # noqa: PLC0415
 
         serials = _require(cams, "serials", "camera config (realsense)")
         return {k: RealSenseCamera(serials[k], image_size, latency_s=latency.get(k, 0.0), clock=clock)
-                for k in ("camera_0", "camera_1")}
+                for k in CAMERA_KEYS}
     raise ValueError(f"camera config: unknown type {kind!r}; expected sim, opencv or realsense")
 
 

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from diffusion_framework.data.contract import POSITION, ROTATION
 from diffusion_framework.env.pose_math import matrix_to_rotvec, rotation_distance, rotvec_to_matrix
 
 
@@ -28,16 +29,18 @@ class HomeConfig:
             raise ValueError(f"env.home: speeds must be > 0, got {self.speed_m_s} m/s, {self.speed_rad_s} rad/s")
 
     def reached(self, pose: np.ndarray) -> bool:
-        return (float(np.linalg.norm(pose[:3] - np.asarray(self.pose[:3]))) <= self.tolerance_m
-                and rotation_distance(pose[3:], self.pose[3:]) <= self.tolerance_rad)
+        home = np.asarray(self.pose, float)
+        return (float(np.linalg.norm(pose[POSITION] - home[POSITION])) <= self.tolerance_m
+                and rotation_distance(pose[ROTATION], home[ROTATION]) <= self.tolerance_rad)
 
 
 def homing_path(start: np.ndarray, goal: np.ndarray, step_m: float, step_rad: float) -> list[np.ndarray]:
     """Poses from `start` (exclusive) to `goal` (inclusive) on a straight line, the rotation turning
     about one axis, no step longer than `step_m` metres or `step_rad` radians."""
     start, goal = np.asarray(start, float), np.asarray(goal, float)
-    r0 = rotvec_to_matrix(start[3:])
-    turn = matrix_to_rotvec(rotvec_to_matrix(goal[3:]) @ r0.T)
-    n = max(1, math.ceil(max(np.linalg.norm(goal[:3] - start[:3]) / step_m, np.linalg.norm(turn) / step_rad)))
-    return [np.concatenate([start[:3] + s * (goal[:3] - start[:3]), matrix_to_rotvec(rotvec_to_matrix(s * turn) @ r0)])
+    r0 = rotvec_to_matrix(start[ROTATION])
+    turn = matrix_to_rotvec(rotvec_to_matrix(goal[ROTATION]) @ r0.T)
+    move = goal[POSITION] - start[POSITION]
+    n = max(1, math.ceil(max(np.linalg.norm(move) / step_m, np.linalg.norm(turn) / step_rad)))
+    return [np.concatenate([start[POSITION] + s * move, matrix_to_rotvec(rotvec_to_matrix(s * turn) @ r0)])
             for s in np.arange(1, n + 1) / n]

@@ -5,6 +5,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from diffusion_framework.data.contract import POSITION, ROTATION
 from diffusion_framework.env.pose_math import limit_rotation_step
 
 
@@ -42,12 +43,12 @@ def clamp_target(target_pose: np.ndarray, previous_target: np.ndarray, limits: S
     """Limit the step from `previous_target`, then clip the position into the workspace box."""
     target_pose = np.asarray(target_pose, float)
     previous_target = np.asarray(previous_target, float)
-    delta = target_pose[:3] - previous_target[:3]
+    delta = target_pose[POSITION] - previous_target[POSITION]
     dist = float(np.linalg.norm(delta))
-    pos = target_pose[:3] if dist <= limits.max_translation_per_step else \
-        previous_target[:3] + delta * (limits.max_translation_per_step / dist)
+    pos = target_pose[POSITION] if dist <= limits.max_translation_per_step else \
+        previous_target[POSITION] + delta * (limits.max_translation_per_step / dist)
     pos = np.clip(pos, limits.workspace_low, limits.workspace_high)
-    rot = limit_rotation_step(previous_target[3:], target_pose[3:], limits.max_rotation_per_step)
+    rot = limit_rotation_step(previous_target[ROTATION], target_pose[ROTATION], limits.max_rotation_per_step)
     return np.concatenate([pos, rot])
 
 

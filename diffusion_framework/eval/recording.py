@@ -8,6 +8,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from diffusion_framework.data.contract import ACTION_DIM
 from diffusion_framework.env.action_queue import COUNT_KEYS
 
 
@@ -87,7 +88,7 @@ class TrialRecorder:
                 videos[name] = f"{name}.mp4"
         n = len(self.steps)
         horizon = max((len(s["actions"]) for s in self.steps), default=0)
-        actions = np.full((n, horizon, 7), np.nan, np.float32)
+        actions = np.full((n, horizon, ACTION_DIM), np.nan, np.float32)
         times = np.full((n, horizon), np.nan, np.float64)
         queued = np.zeros((n, horizon), bool)
         for i, s in enumerate(self.steps):

@@ -20,6 +20,7 @@ from diffusers import DDIMScheduler, DDPMScheduler, DPMSolverMultistepScheduler,
 from torch import nn
 from torch.profiler import record_function
 
+from diffusion_framework.data.contract import POSE, POSITION, PWM
 from diffusion_framework.data.normalizer import LinearNormalizer
 from diffusion_framework.data.obs import images_to_float
 from diffusion_framework.data.rotation import pose9d_to_pose, pose_to_pose9d
@@ -33,7 +34,7 @@ ROTATION_6D_DIMS = slice(3, 9)  # of the 10-D learning pose: xyz, 6-D rotation, 
 
 def pose_pwm_to_learning(x: torch.Tensor) -> torch.Tensor:
     """(..., 7) pose (rotation vector) + PWM -> (..., 10) pose with 6-D rotation + PWM."""
-    return torch.cat([pose_to_pose9d(x[..., :6]), x[..., 6:]], dim=-1)
+    return torch.cat([pose_to_pose9d(x[..., POSE]), x[..., PWM:]], dim=-1)
 
 
 def learning_to_pose_pwm(x: torch.Tensor) -> torch.Tensor:
@@ -119,8 +120,8 @@ class DiffusionPolicy(nn.Module):
         (on the action's device); unchanged unless relative_position."""
         if not self.relative_position:
             return action
-        arm = torch.as_tensor(obs[self.pose_obs_key], dtype=action.dtype, device=action.device)[:, -1:, :3]
-        return torch.cat([action[..., :3] + sign * arm, action[..., 3:]], dim=-1)
+        arm = torch.as_tensor(obs[self.pose_obs_key], dtype=action.dtype, device=action.device)[:, -1:, POSITION]
+        return torch.cat([action[..., POSITION] + sign * arm, action[..., POSITION.stop:]], dim=-1)
 
     def _actions_to_frame(self, action: torch.Tensor, obs: Mapping) -> torch.Tensor:
         """RAW actions -> the frame they are learned in (positions relative to the arm, or as they are)."""

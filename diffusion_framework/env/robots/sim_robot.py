@@ -5,6 +5,7 @@ from collections import deque
 
 import numpy as np
 
+from diffusion_framework.data.contract import POSITION, ROTATION
 from diffusion_framework.env.robots.base import GripperPWM, Robot, RobotState
 from diffusion_framework.sim.scene import FINGER_TRAVEL
 from diffusion_framework.sim.simulation import Simulation
@@ -68,7 +69,7 @@ class SimRobot(Robot):
                               float(at_time) + self.command_latency_s))
 
     def _apply(self, target_pose: np.ndarray, gripper_pwm: float, at_time: float) -> None:
-        self.sim.set_eef_target(target_pose[:3], target_pose[3:6], at_time)
+        self.sim.set_eef_target(target_pose[POSITION], target_pose[ROTATION], at_time)
         self.sim.set_finger_opening((1.0 - self.pwm.to_closure(gripper_pwm)) * FINGER_TRAVEL)
 
     def step_until(self, t: float) -> None:

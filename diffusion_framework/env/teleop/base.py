@@ -12,6 +12,7 @@ from enum import Enum
 
 import numpy as np
 
+from diffusion_framework.data.contract import POSITION, ROTATION
 from diffusion_framework.env.pose_math import matrix_to_rotvec, rotvec_to_matrix
 from diffusion_framework.env.robots.base import RobotState
 
@@ -76,9 +77,9 @@ class ClutchedPoseMapper:
             return None
         if self._anchor is None:
             robot_target = np.asarray(robot_target, float)
-            self._anchor = (device_pose[:3].copy(), rotvec_to_matrix(device_pose[3:]),
-                            robot_target[:3].copy(), rotvec_to_matrix(robot_target[3:]))
+            self._anchor = (device_pose[POSITION].copy(), rotvec_to_matrix(device_pose[ROTATION]),
+                            robot_target[POSITION].copy(), rotvec_to_matrix(robot_target[ROTATION]))
         d_pos, d_rot, r_pos, r_rot = self._anchor
-        pos = r_pos + self.translation_scale * (device_pose[:3] - d_pos)
-        rot = rotvec_to_matrix(device_pose[3:]) @ d_rot.T @ r_rot
+        pos = r_pos + self.translation_scale * (device_pose[POSITION] - d_pos)
+        rot = rotvec_to_matrix(device_pose[ROTATION]) @ d_rot.T @ r_rot
         return np.concatenate([pos, matrix_to_rotvec(rot)])

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from diffusion_framework.data.contract import ROTATION
 from diffusion_framework.env.pose_math import matrix_to_rotvec, rotvec_to_matrix
 from diffusion_framework.env.robots.base import GripperPWM, RobotState
 from diffusion_framework.env.teleop.base import Teleop, TeleopCommand, TeleopEvent
@@ -62,7 +63,7 @@ def keys_to_command(keys: str, state: KeyboardState, robot_state: RobotState, pw
             axis, sign = ROTATION_KEYS[key]
             jog = np.zeros(3)
             jog[axis] = sign * step_rad
-            state.target[3:] = matrix_to_rotvec(rotvec_to_matrix(jog) @ rotvec_to_matrix(state.target[3:]))
+            state.target[ROTATION] = matrix_to_rotvec(rotvec_to_matrix(jog) @ rotvec_to_matrix(state.target[ROTATION]))
     target = None if state.clutch else state.target.copy()
     return TeleopCommand(target, pwm.from_closure(state.closure), frozenset(events))
 
