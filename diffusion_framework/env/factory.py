@@ -33,9 +33,12 @@ def _require(cfg: Mapping, key: str, where: str) -> Any:
 
 
 def _task_info(task: dict) -> TaskInfo:
-    sim = task.get("sim", {})
-    return TaskInfo(name=_require(task, "name", "task config"), n_cases=int(sim.get("n_cases", 10)),
-                    time_limit_s=float(sim.get("time_limit_s", 30.0)), dataset_path=task.get("dataset_path"))
+    """The task facts the env needs, from the task config's own values (no fallbacks to drift from them)."""
+    name = _require(task, "name", "task config")
+    sim = _require(task, "sim", f"task config {name!r}")
+    return TaskInfo(name=name, n_cases=int(_require(sim, "n_cases", f"task config {name!r} (sim)")),
+                    time_limit_s=float(_require(sim, "time_limit_s", f"task config {name!r} (sim)")),
+                    dataset_path=task.get("dataset_path"))
 
 
 def make_world(cfg_env, cfg_task):
@@ -47,7 +50,8 @@ def make_world(cfg_env, cfg_task):
     cams = env.get("cameras", {})
     name = sim.pop("task")
     return _make_world(name, render=bool(env.get("render", True)), image_size=tuple(task["image_size"]),
-                       timestep=float(env.get("robot", {}).get("physics_timestep", 0.004)),
+                       timestep=float(_require(_require(env, "robot", "env config"), "physics_timestep",
+                                               "env config (robot)")),
                        global_camera=cams.get("global_camera"), **sim)
 
 
@@ -75,6 +79,7 @@ def _make_cameras(cams: dict, image_size, clock, sim=None) -> dict[str, Camera]:
 def make_env(cfg_env, cfg_task, replay_buffer_path: str | None = None) -> RobotEnv:
     """RobotEnv for `env=<sim|...>` and `task=<name>`; `replay_buffer_path` is where saved episodes go."""
     env, task = _plain(cfg_env), _plain(cfg_task)
+    task_info = _task_info(task)  # before anything is built: a bad task config leaks nothing
     robot_cfg = _require(env, "robot", "env config")
     cams_cfg = _require(env, "cameras", "env config")
     pwm = GripperPWM(**robot_cfg.get("gripper_pwm", {}))
@@ -102,7 +107,7 @@ def make_env(cfg_env, cfg_task, replay_buffer_path: str | None = None) -> RobotE
                     action_horizon_s=float(env.get("action_horizon_s", 2.0)),
                     robot_action_latency_s=float(latency.get("robot_action_s", 0.0)),
                     robot_obs_latency_s=float(latency.get("robot_obs_s", 0.0)),
-                    safety=SafetyLimits(**env.get("safety", {})), scene=scene, task=_task_info(task),
+                    safety=SafetyLimits(**env.get("safety", {})), scene=scene, task=task_info,
                     replay_buffer=replay_buffer_path, camera_setup=str(cams_cfg.get("setup", "default")),
                     seed=int(env.get("seed", 0)), home=HomeConfig(**env.get("home", {})),
                     control_thread=isinstance(clock, WallClock))

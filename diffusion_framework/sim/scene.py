@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 FINGER_TRAVEL = 0.045  # metres each finger slides outwards from the centre line
+PHYSICS_TIMESTEP = 0.004  # seconds per physics step, unless conf/robot/sim.yaml says otherwise
 FINGER_HALF_THICKNESS = 0.006
 PALM_HEIGHT = 0.075  # palm centre above the TCP
 
@@ -53,7 +54,7 @@ class SceneSpec:
     objects: tuple[ObjectSpec, ...]
     global_camera: CameraPlacement = field(default_factory=CameraPlacement)
     wrist_fovy: float = 75.0
-    timestep: float = 0.004
+    timestep: float = PHYSICS_TIMESTEP
     image_size: tuple[int, int] = (96, 96)
     home: tuple[float, float, float] = (0.0, 0.0, 0.25)
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from diffusion_framework.sim.expert import ScriptedExpert
-from diffusion_framework.sim.scene import FINGER_TRAVEL, CameraPlacement, SceneSpec
+from diffusion_framework.sim.scene import FINGER_TRAVEL, PHYSICS_TIMESTEP, CameraPlacement, SceneSpec
 from diffusion_framework.sim.simulation import Simulation
 from diffusion_framework.sim.tasks import Task, make_task
 
@@ -13,7 +13,7 @@ class SimWorld:
     """Owns the `Simulation` of one task; what `RobotEnv` calls "the world" in simulation."""
 
     def __init__(self, task: Task, image_size=(96, 96), render: bool = True,
-                 global_camera: CameraPlacement | None = None, timestep: float = 0.004):
+                 global_camera: CameraPlacement | None = None, timestep: float = PHYSICS_TIMESTEP):
         self.task = task
         spec = SceneSpec(objects=task.objects, image_size=tuple(int(v) for v in image_size), timestep=timestep,
                          global_camera=global_camera or CameraPlacement())
@@ -35,7 +35,7 @@ class SimWorld:
         self.sim.close()
 
 
-def make_world(task_name: str, render: bool = True, image_size=(96, 96), timestep: float = 0.004,
+def make_world(task_name: str, render: bool = True, image_size=(96, 96), timestep: float = PHYSICS_TIMESTEP,
                global_camera: dict | None = None, **task_params) -> SimWorld:
     return SimWorld(make_task(task_name, **task_params), image_size=image_size, render=render, timestep=timestep,
                     global_camera=CameraPlacement(**global_camera) if global_camera else None)
