@@ -38,7 +38,7 @@ def steps_per_second(cfg, n_steps: int) -> float:
         start = time.perf_counter()
         for k in range(n_steps):
             target = home + [0.05 * np.cos(k / 10), 0.05 * np.sin(k / 10), 0, 0, 0, 0]
-            env.exec_actions(np.r_[target, 1000.0][None], np.array([env.next_due_time()]))
+            env.send_target(np.r_[target, 1000.0])
             env.get_obs()
         return n_steps / (time.perf_counter() - start)
 

@@ -75,7 +75,7 @@ def _sample_move(env, target: np.ndarray, move_s: float, sample_s: float, durati
         clock.sleep_until(t)
         state = robot.get_state()
         times.append(state.timestamp)
-        xs.append(float(state.eef_pose[POSITION][0]))
+        xs.append(float(state.eef_pose[POSITION.start]))
         now = clock.now()
         for name, cam in env.cameras.items():
             received, images = frames[name]
@@ -105,7 +105,7 @@ def measure_latency(env, distance_m: float = 0.02, move_s: float = 0.05, moves: 
             pose = env.robot.get_state().eef_pose.copy()
             for k in range(moves):
                 target = pose.copy()
-                target[0] += distance_m if k % 2 == 0 else 0.0
+                target[POSITION.start] += distance_m if k % 2 == 0 else 0.0  # out along x, then back
                 target = clamp_target(target, env.robot.get_state().eef_pose, env.safety)
                 sample = _sample_move(env, target, move_s, sample_s, duration_s)
                 per_move.append(_move_latencies(sample, move_s, settle))

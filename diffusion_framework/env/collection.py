@@ -101,9 +101,7 @@ def _read_action(env: RobotEnv, teleop: Teleop) -> tuple[np.ndarray, np.ndarray 
 
 def _send(env: RobotEnv, action: np.ndarray, perturbation: np.ndarray | None, realtime: bool,
           wall_start: float) -> None:
-    env.exec_actions(action[None], np.array([env.next_due_time()]),
-                     perturbations=None if perturbation is None else np.asarray(perturbation, float)[None],
-                     until=env.clock.now() + env.control_period)
+    env.send_target(action, perturbation)
     if realtime:  # simulated time advances instantly; a person needs it paced at wall speed
         time.sleep(max(0.0, env.control_period - (time.monotonic() - wall_start)))
 

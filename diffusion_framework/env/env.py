@@ -249,8 +249,7 @@ class RobotEnv:
         start = self.robot_state().eef_pose
         for pose in homing_path(start, np.asarray(cfg.pose, float), cfg.speed_m_s * self.control_period,
                                 cfg.speed_rad_s * self.control_period):
-            self.exec_actions(np.r_[pose, self.robot.pwm.open_us][None], np.array([self.next_due_time()]),
-                              until=self.clock.now() + self.control_period)
+            self.send_target(np.r_[pose, self.robot.pwm.open_us])
         deadline = self.clock.now() + cfg.timeout_s
         while not cfg.reached(self.robot_state().eef_pose):
             if self.clock.now() >= deadline:
@@ -301,10 +300,16 @@ class RobotEnv:
         return self.scene.is_success()
 
     # ---- actions -----------------------------------------------------------------------------
-    def next_due_time(self) -> float:
-        """The earliest due time an action handed over now can keep with a full control period to get
-        there: now + one period + the robot's command latency (teleoperation stamps its targets so)."""
-        return self.clock.now() + self.control_period + self.robot_action_latency_s
+    def send_target(self, action: np.ndarray, perturbation: np.ndarray | None = None) -> dict[str, int]:
+        """One (7,) target for the arm to head for at once, as teleoperation and homing give it every
+        tick: due one control period plus the robot's command latency from now (the earliest due time
+        it can keep with a full period to get there); returns at the next control tick, not at the
+        (later) due time. `perturbation` (3,): as in `submit_actions`."""
+        now = self.clock.now()
+        return self.exec_actions(np.asarray(action, np.float64)[None],
+                                 np.array([now + self.control_period + self.robot_action_latency_s]),
+                                 None if perturbation is None else np.asarray(perturbation, np.float64)[None],
+                                 until=now + self.control_period)
 
     def submit_actions(self, actions: np.ndarray, timestamps: np.ndarray,
                        perturbations: np.ndarray | None = None) -> Submitted:
@@ -369,7 +374,7 @@ class RobotEnv:
                      until: float | None = None) -> dict[str, int]:
         """`submit_actions`, then `run_until(until)` (default: until the last kept action is due);
         returns this call's counts. If nothing could be queued the arm holds still for one control
-        period. Teleoperation passes `until` = the next control tick, not the (later) due time.
+        period.
         """
         before = self.stats.counts.copy()
         now = self.clock.now()
@@ -378,7 +383,7 @@ class RobotEnv:
             self.robot.stop()
             until = now + self.control_period
         elif until is None:
-            until = float(np.max(np.asarray(timestamps, np.float64)[submitted.kept]))
+            until = float(np.asarray(timestamps, np.float64)[submitted.kept[-1]])  # kept are in due order
         self.run_until(until)
         return self.stats.counts.minus(before).as_dict()
 

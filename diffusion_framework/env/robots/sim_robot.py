@@ -63,8 +63,7 @@ class SimRobot(Robot):
         if self.command_latency_s == 0:
             self._apply(target_pose, gripper_pwm, at_time)
             return
-        if self._delayed and self._delayed[-1][0] > self.sim.time + self.command_latency_s + 1e-9:
-            self._delayed.clear()  # the simulation was reset since these were sent
+        self._forget_if_reset()
         self._delayed.append((self.sim.time + self.command_latency_s, target_pose, float(gripper_pwm),
                               float(at_time) + self.command_latency_s))
 
@@ -74,6 +73,7 @@ class SimRobot(Robot):
 
     def step_until(self, t: float) -> None:
         """Advance the simulation to `t`, applying each delayed command when its time comes."""
+        self._forget_if_reset()
         while self._delayed and self._delayed[0][0] <= t + 1e-9:
             apply_at, pose, pwm, at_time = self._delayed.popleft()
             self._advance(apply_at)
@@ -85,13 +85,17 @@ class SimRobot(Robot):
             self.sim.step_until(t)
             return
         dt = self.sim.model.opt.timestep
-        self._forget_if_reset()
         while self.sim.time < t - 0.5 * dt:
             self.sim.step_until(self.sim.time + dt)
             self._measured.append(self._measure())
 
     def _forget_if_reset(self) -> None:
-        if self._measured and self._measured[-1].timestamp > self.sim.time + 1e-9:
+        """Drop the delayed commands and measured states of an episode the simulation was reset from
+        (its clock went back)."""
+        now = self.sim.time
+        if self._delayed and self._delayed[-1][0] > now + self.command_latency_s + 1e-9:
+            self._delayed.clear()
+        if self._measured and self._measured[-1].timestamp > now + 1e-9:
             self._measured.clear()
 
     def stop(self) -> None:
