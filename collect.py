@@ -2,6 +2,9 @@
 import hydra
 
 from diffusion_framework.env.collection import run_collect
+from diffusion_framework.configs import register_configs
+
+register_configs()  # the typed schemas conf/ builds on
 
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="collect")

@@ -3,6 +3,9 @@ import hydra
 from omegaconf import DictConfig
 
 from diffusion_framework.eval.evaluate import evaluate
+from diffusion_framework.configs import register_configs
+
+register_configs()  # the typed schemas conf/ builds on
 
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="eval_real")

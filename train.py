@@ -3,6 +3,9 @@ import hydra
 from omegaconf import DictConfig
 
 import workspaces.base_workspace  # noqa: F401  (registers the run-dir resolver before Hydra starts)
+from diffusion_framework.configs import register_configs
+
+register_configs()  # the typed schemas conf/ builds on
 
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="train")

@@ -26,6 +26,7 @@ import torch  # noqa: E402
 
 from bench.policy_common import compose_arch, fit_synthetic_normalizer, synthetic_batch  # noqa: E402
 from diffusion_framework.common.clock import WallClock  # noqa: E402
+from diffusion_framework.env.config import EnvSettings, LatencyConfig  # noqa: E402
 from diffusion_framework.env.env import RobotEnv  # noqa: E402
 from diffusion_framework.env.robots.base import GripperPWM, Robot, RobotState  # noqa: E402
 
@@ -57,7 +58,8 @@ class WallArm(Robot):
 def run(seconds: float, latency: float, infer) -> dict:
     arm = WallArm()
     planned: dict[float, float] = {}  # command time -> when it was due to be handed over
-    with RobotEnv(arm, {}, WallClock(), robot_action_latency_s=latency, control_thread=True) as env:
+    settings = EnvSettings(latency=LatencyConfig(robot_action_s=latency))
+    with RobotEnv(arm, {}, WallClock(), settings=settings, control_thread=True) as env:
         env.reset()
         period, end = env.control_period, time.time() + seconds
         while time.time() < end:

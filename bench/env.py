@@ -17,17 +17,13 @@ os.environ.setdefault("MUJOCO_GL", "osmesa")
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import numpy as np  # noqa: E402
-from hydra import compose, initialize_config_dir  # noqa: E402
 
+from diffusion_framework.configs import compose_config  # noqa: E402
 from diffusion_framework.env import make_env, make_teleop  # noqa: E402
 from diffusion_framework.env.collection import collect  # noqa: E402
 
-CONF = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "conf")
-
-
 def config(overrides):
-    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
-        return compose(config_name="collect", overrides=["operator=bench", *overrides])
+    return compose_config("collect", ["operator=bench", *overrides])
 
 
 def steps_per_second(cfg, n_steps: int) -> float:
@@ -39,7 +35,7 @@ def steps_per_second(cfg, n_steps: int) -> float:
         for k in range(n_steps):
             target = home + [0.05 * np.cos(k / 10), 0.05 * np.sin(k / 10), 0, 0, 0, 0]
             env.send_target(np.r_[target, 1000.0])
-            env.get_obs()
+            env.get_obs(2)  # the paper's two observation frames
         return n_steps / (time.perf_counter() - start)
 
 

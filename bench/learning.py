@@ -29,10 +29,9 @@ os.environ.setdefault("TQDM_DISABLE", "1")  # read when tqdm is imported: JSON l
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
-from hydra import compose, initialize_config_dir  # noqa: E402
 from omegaconf import OmegaConf, open_dict  # noqa: E402
 
-from bench.policy_common import CONF_DIR  # noqa: E402
+from diffusion_framework.configs import compose_config  # noqa: E402
 from diffusion_framework.env.factory import make_env  # noqa: E402
 from diffusion_framework.eval.evaluate import eval_task  # noqa: E402
 from diffusion_framework.eval.rollout import RolloutConfig, run_rollout  # noqa: E402
@@ -40,11 +39,6 @@ from diffusion_framework.eval.vpr import wilson_interval  # noqa: E402
 from diffusion_framework.policy.loading import load_policy  # noqa: E402
 from workspaces.train_diffusion_workspace import TrainDiffusionWorkspace  # noqa: E402
 
-
-
-def compose_config(name: str, overrides: list[str]):
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        return compose(config_name=name, overrides=overrides)
 
 
 def train(overrides: list[str], buffer: str, seed: int, budgets: list[int], out_dir: str) -> dict[int, str]:
@@ -61,7 +55,7 @@ class Blindfolded:
     """A policy whose cameras in `keys` see black frames: shows whether (and which) vision it uses."""
 
     def __init__(self, policy, keys: list[str]):
-        self.policy, self.keys, self.device = policy, keys, policy.device
+        self.policy, self.keys, self.device, self.n_obs_steps = policy, keys, policy.device, policy.n_obs_steps
 
     def predict_action(self, obs, generator=None):
         return self.policy.predict_action({k: v * 0 if k in self.keys else v for k, v in obs.items()},
@@ -75,8 +69,7 @@ def success_per_case(ckpt: str, cases: list[int] | None, trials: int, trial_seed
     if blind:
         policy = Blindfolded(policy, list(blind))
     task_cfg = OmegaConf.to_container(eval_task(train_cfg.task, case_seed)[0], resolve=True)
-    env_cfg = OmegaConf.merge(compose_config("eval_real", ["run_dir=none", *env_overrides]).env,
-                              {"n_obs_steps": int(train_cfg.n_obs_steps)})
+    env_cfg = compose_config("eval_real", ["run_dir=none", *env_overrides]).env
     wins = {}
     with make_env(env_cfg, task_cfg) as env:
         rollout = RolloutConfig(time_limit_s=float(time_limit_s or env.task.time_limit_s))

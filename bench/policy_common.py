@@ -6,10 +6,10 @@ import time
 
 import numpy as np
 import torch
-from hydra import compose, initialize_config_dir
 from omegaconf import DictConfig, OmegaConf
 
-CONF_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "conf")
+from diffusion_framework.configs import compose_config
+
 TABLE1 = [("resnet18", "unet"), ("resnet18", "transformer"), ("resnet34", "transformer"),
           ("fpn_resnet34", "transformer")]
 IMAGE_SIZE = 96  # crop_ratio 0.875 -> 84x84
@@ -26,8 +26,7 @@ def compose_arch(encoder: str, denoiser: str, extra: list[str] = (), image_size:
     overrides = [f"encoder={encoder}", f"denoiser={denoiser}", f"task.image_size=[{image_size},{image_size}]",
                  f"horizon={HORIZON}", f"n_obs_steps={n_obs_steps}", "training.device=cpu",
                  "logging.mode=disabled", *extra]
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        return compose(config_name="train", overrides=overrides)
+    return compose_config("train", overrides)
 
 
 def synthetic_raw(n: int, rng: np.random.Generator) -> np.ndarray:

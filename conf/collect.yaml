@@ -8,7 +8,8 @@ defaults:
 
 operator: ???             # who collects; stored with every episode
 n_episodes: 10            # episodes to SAVE (discarded ones are retried on the same case)
-start_case: 0             # cases cycle start_case, start_case+1, ... modulo task.sim.n_cases
+start_case: 0             # cases cycle start_case, start_case+1, ... modulo task.n_cases
+seed: 0                   # episode seeds (the scene's jitter, the expert's variation) derive from it
 max_attempts: null        # give up after this many episodes (null: 3 * n_episodes + 10)
 dataset_path: ${task.dataset_path}
 progress: true

@@ -29,7 +29,7 @@ policy:
   device: cpu
 
 rollout:
-  time_limit_s: null       # default: the task's sim.time_limit_s
+  time_limit_s: null       # default: the task's time_limit_s
   latency_s: 0.0           # added to every action's due time: obs_time + (k+1)/control_hz + env.latency.robot_action_s + this
   actions_per_inference: null   # observe + infer again once this many of a chunk's actions are due; the rest
                                 # keep running meanwhile until the new chunk replaces them (null: whole chunk)

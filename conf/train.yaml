@@ -71,7 +71,6 @@ training:
   max_steps: null                # a budget in gradient steps instead (the last epoch is cut short there)
   stop_after_epoch: null         # end this invocation early (time-boxed jobs); resume later
   lr_scheduler: cosine
-  lr_warmup_steps: ${optimizer.lr_warmup_steps}
   grad_clip_norm: 1.0            # null: no clipping
   amp: false                     # bf16 autocast on the training device; on a CPU only with AMX/AVX512-BF16 (bench/train_step.py)
   use_ema: true

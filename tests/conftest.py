@@ -10,7 +10,10 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import torch  # noqa: E402
 
+from diffusion_framework.configs import register_configs  # noqa: E402
+
 torch.set_num_threads(1)
+register_configs()  # the schemas conf/ builds on, for every compose() in the tests
 
 REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

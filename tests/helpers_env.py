@@ -5,19 +5,28 @@ import os
 import time
 
 import numpy as np
-from hydra import compose, initialize_config_dir
 
 from diffusion_framework.common.clock import SimClock, WallClock
+from diffusion_framework.configs import CONF_DIR, compose_config
 from diffusion_framework.env import RobotEnv, TaskInfo
+from diffusion_framework.env.config import EnvSettings
 from diffusion_framework.env.robots.base import GripperPWM, Robot, RobotState
-
-CONF_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "conf")
-
 
 def compose_collect(overrides: list[str]):
     """The collect.py config as a user would compose it from the command line."""
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        return compose(config_name="collect", overrides=overrides)
+    return compose_config("collect", overrides)
+
+
+def task_config(name: str = "pick_place", *overrides: str):
+    """conf/task/<name>.yaml with `overrides` (e.g. "task.image_size=[32,40]"), as collect.py composes it."""
+    return compose_collect(["operator=t", f"task={name}", *overrides]).task
+
+
+def sim_world(name: str = "pick_place", *overrides: str, render: bool = False):
+    """The simulated world env=sim builds for task `name` (state-only unless `render`)."""
+    from diffusion_framework.env.factory import make_world  # noqa: PLC0415
+
+    return make_world(task_config(name, *overrides), render=render)
 
 
 class ManualTime:
@@ -87,7 +96,8 @@ def make_fake_env(cameras=None, wall: bool = False, **kw):
     arm = FakeArm(t, **{k: kw.pop(k) for k in ("fail_on_command", "pose") if k in kw})
     cams = cameras(t) if cameras else {}
     clock = WallClock() if wall else SimClock(t.now, t.advance_to)
-    env = RobotEnv(arm, cams, clock, task=TaskInfo("fake", 3, 5.0), control_thread=wall, **kw)
+    settings = EnvSettings(**{k: kw.pop(k) for k in ("action_horizon_s", "latency", "safety", "home") if k in kw})
+    env = RobotEnv(arm, cams, clock, settings=settings, task=TaskInfo("fake", 3, 5.0, (4, 5)), control_thread=wall, **kw)
     return env, arm, t
 
 

@@ -4,13 +4,12 @@ from __future__ import annotations
 import os
 
 import numpy as np
-from hydra import compose, initialize_config_dir
 from omegaconf import DictConfig
 
+from diffusion_framework.configs import compose_config
 from diffusion_framework.data.replay_buffer import ReplayBuffer
 
 REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-CONF_DIR = os.path.join(REPO_ROOT, "conf")
 IMAGE_SIZE = 16
 ENCODERS = ("resnet18", "resnet34", "fpn_resnet34")
 DENOISERS = ("unet", "transformer")
@@ -70,7 +69,7 @@ def tiny_overrides(dataset_paths: list[str], encoder: str = "resnet18", denoiser
         f"task.image_size=[{IMAGE_SIZE},{IMAGE_SIZE}]", "horizon=8", "n_obs_steps=2", "n_action_steps=4",
         "dataloader.batch_size=8", "dataloader.num_workers=0",
         "val_dataloader.batch_size=8", "val_dataloader.num_workers=0",
-        "dataset.val_ratio=0.25", "training.device=cpu", "training.lr_warmup_steps=2",
+        "dataset.val_ratio=0.25", "training.device=cpu", "optimizer.lr_warmup_steps=2",
         "training.num_epochs=2", "logging.mode=disabled",
         "training.dataset_paths=[" + ",".join(str(p) for p in dataset_paths) + "]",
     ]
@@ -78,5 +77,4 @@ def tiny_overrides(dataset_paths: list[str], encoder: str = "resnet18", denoiser
 
 def compose_train(overrides: list[str]) -> DictConfig:
     """conf/train.yaml composed with `overrides`, as `python train.py <overrides>` would."""
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        return compose(config_name="train", overrides=overrides)
+    return compose_config("train", overrides)

@@ -4,8 +4,10 @@ import shutil
 
 import pytest
 from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
 
 from diffusion_framework.env import make_env
+from diffusion_framework.env.cameras.rigs import RealSenseCameraRig
 from diffusion_framework.env.calibrate import main, measure_latency
 from helpers_env import CONF_DIR, compose_collect
 
@@ -40,7 +42,7 @@ def test_the_written_figures_are_what_env_real_then_uses(tmp_path, capsys):
         cfg = compose(config_name="collect", overrides=["operator=t", "env=real"])
     assert cfg.env.latency.robot_action_s == pytest.approx(estimate.robot_action_s, abs=1e-4)
     assert cfg.env.cameras.latency_s.camera_1 == pytest.approx(0.07, abs=0.01)
-    assert cfg.env.cameras.type == "realsense"
+    assert OmegaConf.get_type(cfg.env.cameras) is RealSenseCameraRig  # the rest of env=real stays as it was
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):  # no file: real.yaml's own figures
         assert compose(config_name="collect", overrides=["operator=t", "env=real"]).env.latency.robot_action_s == 0.1
     assert not os.path.exists(os.path.join(CONF_DIR, "env", "latency", "measured.yaml"))

@@ -14,8 +14,7 @@ from diffusion_framework.env.cameras.base import crop_to_aspect_and_resize
 from diffusion_framework.env.cameras.opencv_camera import CameraError, OpenCVCamera
 from diffusion_framework.env.cameras.realsense_camera import RealSenseCamera, RealSenseUnavailableError
 from diffusion_framework.env.cameras.sim_camera import SimCamera
-from diffusion_framework.sim.world import make_world
-from helpers_env import ManualTime
+from helpers_env import ManualTime, sim_world
 
 
 def _write_mjpg(path: str, frames) -> str:
@@ -97,7 +96,7 @@ def test_realsense_without_the_package_says_how_to_install(monkeypatch):
 
 
 def test_sim_camera_frames_carry_simulated_time():
-    world = make_world("pick_place", render=True, image_size=(32, 40))
+    world = sim_world("pick_place", "task.image_size=[32,40]", render=True)
     try:
         world.reset(0, seed=0)
         cam = SimCamera(world.sim, "camera_1")
@@ -107,11 +106,11 @@ def test_sim_camera_frames_carry_simulated_time():
     finally:
         world.close()
     with pytest.raises(ValueError, match="state-only"):
-        SimCamera(make_world("pick_place", render=False).sim, "camera_0")
+        SimCamera(sim_world("pick_place").sim, "camera_0")
 
 
 def test_sim_camera_latency_delivers_older_frames_with_their_capture_time():
-    world = make_world("pick_place", render=True, image_size=(32, 40))
+    world = sim_world("pick_place", "task.image_size=[32,40]", render=True)
     try:
         world.reset(0, seed=0)
         cam = SimCamera(world.sim, "camera_1", latency_s=0.2)

@@ -52,7 +52,7 @@ def test_rendered_collection_matches_the_task_shape_meta(tmp_path, capsys):
 
 
 def test_failed_scripted_demos_are_discarded_and_counted(tmp_path):
-    cfg = compose_collect(overrides(tmp_path, "env.render=false", "n_episodes=2", "task.sim.time_limit_s=2",
+    cfg = compose_collect(overrides(tmp_path, "env.render=false", "n_episodes=2", "task.time_limit_s=2",
                                     "max_attempts=3"))
     summary = run_collect(cfg)
     assert summary.saved == 0 and summary.discarded_failed == 3

@@ -11,6 +11,7 @@ from diffusion_framework.env.collection import CollectionSummary, run_episode
 from diffusion_framework.env.homing import HomeConfig, homing_path
 from diffusion_framework.env.teleop.base import Teleop, TeleopCommand, TeleopEvent
 from diffusion_framework.eval.rollout import action_timestamps
+from diffusion_framework.env.config import LatencyConfig
 from helpers_env import FakeArm, compose_collect, make_fake_env, ramp
 
 LATENCIES = [0.0, 0.05, 0.1, 0.15]
@@ -43,7 +44,7 @@ def _collect_ten_ticks(env):
 @pytest.mark.parametrize("wall", [False, True], ids=["sim_time", "wall_time"])
 @pytest.mark.parametrize("latency", LATENCIES)
 def test_collection_records_every_tick_under_any_latency(latency, wall):
-    env, arm, _ = make_fake_env(robot_action_latency_s=latency, wall=wall)
+    env, arm, _ = make_fake_env(latency=LatencyConfig(robot_action_s=latency), wall=wall)
     with env:
         summary, rb = _collect_ten_ticks(env)
     assert summary.saved == 1 and summary.counts.executed == 10 and summary.counts.dropped_stale == 0
@@ -64,7 +65,7 @@ def test_collection_records_every_tick_under_any_latency(latency, wall):
 @pytest.mark.parametrize("wall", [False, True], ids=["sim_time", "wall_time"])
 @pytest.mark.parametrize("latency, lost", [(0.0, 0), (0.05, 1), (0.1, 1), (0.15, 2)])
 def test_a_chunk_from_a_60ms_old_observation_loses_only_the_actions_already_too_late(latency, lost, wall):
-    env, arm, _ = make_fake_env(robot_action_latency_s=latency, wall=wall)
+    env, arm, _ = make_fake_env(latency=LatencyConfig(robot_action_s=latency), wall=wall)
     with env:
         env.reset()
         acts, _ = ramp(env, 8)
@@ -83,7 +84,7 @@ def test_a_chunk_from_a_60ms_old_observation_loses_only_the_actions_already_too_
 
 
 def test_submit_returns_at_once_and_a_newer_chunk_replaces_the_unsent_rest():
-    env, arm, _ = make_fake_env(robot_action_latency_s=0.1, wall=True)
+    env, arm, _ = make_fake_env(latency=LatencyConfig(robot_action_s=0.1), wall=True)
     with env:
         env.reset()
         first, _ = ramp(env, 8)

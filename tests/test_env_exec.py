@@ -94,12 +94,13 @@ def test_targets_are_clamped_on_the_way_to_the_robot():
 
 def test_obs_aligns_robot_state_to_each_frame_capture_time():
     env, arm, t = make_fake_env(cameras=lambda t: {"camera_0": LaggingCamera(t, 0.05),
-                                                   "camera_1": LaggingCamera(t, 0.0)}, n_obs_steps=3)
-    obs = env.reset()
+                                                   "camera_1": LaggingCamera(t, 0.0)})
+    env.reset()
+    obs = env.get_obs(3)
     assert obs["camera_0"].shape == (3, 4, 5, 3) and obs["robot_eef_pose"].shape == (3, 6)
     assert obs["robot_gripper_pwm"].shape == (3, 1) and obs["timestamp"].dtype == np.float64
     env.exec_actions(*ramp(env, 4))
-    obs = env.get_obs()
+    obs = env.get_obs(3)
     # ticks at 0.0 .. 0.4 (x = 0.00 .. 0.04); camera_0 frames lag 50 ms, so the frame read at tick k
     # was captured between ticks k-1 and k and the aligned state is the one of tick k-1
     np.testing.assert_allclose(obs["timestamp"], [0.15, 0.25, 0.35])
@@ -138,7 +139,8 @@ def test_sim_env_state_only_moves_the_arm_deterministically():
     poses = []
     for _ in range(2):
         with make_env(cfg.env, cfg.task) as env:
-            obs = env.reset(case=1, seed=3)
+            env.reset(case=1, seed=3)
+            obs = env.get_obs(2)
             assert "camera_0" not in obs and obs["robot_eef_pose"].shape == (2, 6)
             start = env.robot_state().eef_pose.copy()
             acts, ts = ramp(env, 10, step=0.01)
@@ -170,9 +172,9 @@ def test_factory_builds_the_keyboard_teleop_and_names_bad_types():
     cfg = compose_collect(["operator=t", "env.render=false", "teleop=keyboard"])
     with make_env(cfg.env, cfg.task) as env:
         assert isinstance(make_teleop(cfg.teleop, env), KeyboardTeleop)
-        with pytest.raises(ValueError, match="unknown type 'vr'"):
+        with pytest.raises(KeyError, match="teleop config: missing key '_target_'"):
             make_teleop({"type": "vr"}, env)
-    with pytest.raises(ValueError, match="has no _target_"):
+    with pytest.raises(ValueError, match=r"env.robot: expected the simulated arm \(robot=sim\), got \{'type': 'ur5'\}"):
         make_env({**cfg.env, "robot": {"type": "ur5"}}, cfg.task)
 
 
@@ -200,15 +202,14 @@ def test_get_obs_feeds_the_policy_obs_conversion():
     with make_env(cfg.env, cfg.task) as env:
         env.reset(case=0, seed=0)
         env.exec_actions(*ramp(env, 3))
-        obs = raw_obs_to_policy_obs(env.get_obs(), cfg.task.shape_meta)
+        obs = raw_obs_to_policy_obs(env.get_obs(2), cfg.task.shape_meta)
     assert obs["camera_0"].shape == (2, 3, 24, 32) and obs["state"].shape == (2, 7)
     assert 0.0 <= obs["camera_1"].min() and obs["camera_1"].max() <= 1.0
 
 
 def test_recorded_rows_match_what_get_obs_showed_at_each_tick():
     rb = ReplayBuffer.in_memory()
-    env, arm, _ = make_fake_env(cameras=lambda t: {"camera_0": LaggingCamera(t, 0.05)}, replay_buffer=rb,
-                                n_obs_steps=1)
+    env, arm, _ = make_fake_env(cameras=lambda t: {"camera_0": LaggingCamera(t, 0.05)}, replay_buffer=rb)
     env.reset(case=0)
     env.start_episode({"operator": "alice"})
     seen = []

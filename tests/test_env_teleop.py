@@ -1,15 +1,21 @@
 """Teleop: the keyboard key map (no terminal needed), the clutch, absolute-pose mapping, the expert."""
 import numpy as np
 import pytest
+from hydra.utils import instantiate
 
 from diffusion_framework.env.pose_math import rotation_distance
 from diffusion_framework.env.robots.base import GripperPWM, RobotState
 from diffusion_framework.env.teleop.base import ClutchedPoseMapper, TeleopEvent
-from diffusion_framework.env.teleop.keyboard import KeyboardState, KeyboardTeleop, keys_to_command
-from diffusion_framework.env.teleop.scripted import ScriptedTeleop
-from diffusion_framework.sim.world import make_world
+from diffusion_framework.env.teleop.keyboard import KeyboardState, KeyboardTeleopConfig, keys_to_command
+from diffusion_framework.env.teleop.scripted import ScriptedTeleopConfig
+from helpers_env import sim_world
 
 PWM = GripperPWM(1000, 2000)
+
+
+def keyboard(stream=None, **kw):
+    """The keyboard teleop as teleop=keyboard builds it (its config's defaults, `kw` changed)."""
+    return instantiate(KeyboardTeleopConfig(**kw), _partial_=True)(pwm=PWM, control_period=0.1, stream=stream)
 
 
 def state(pose=(0.0, 0.0, 0.2, 0.0, 0.0, 0.0)):
@@ -51,8 +57,8 @@ def test_clutch_holds_then_resumes_from_the_actual_pose():
 def test_keyboard_teleop_refuses_a_non_terminal(tmp_path):
     with open(tmp_path / "stdin.txt", "w+") as f:
         with pytest.raises(RuntimeError, match="interactive terminal"):
-            KeyboardTeleop(PWM, stream=f).start()
-    assert "clutch" in KeyboardTeleop.help()
+            keyboard(stream=f).start()
+    assert "clutch" in keyboard().help()
 
 
 def test_clutched_pose_mapper_follows_relative_motion_and_reanchors():
@@ -71,9 +77,9 @@ def test_clutched_pose_mapper_follows_relative_motion_and_reanchors():
 
 
 def test_scripted_teleop_starts_commands_and_saves_when_done():
-    world = make_world("pick_place", render=False)
+    world = sim_world("pick_place")
     world.reset(0, seed=0)
-    tele = ScriptedTeleop(world, PWM, control_period=0.1)
+    tele = instantiate(ScriptedTeleopConfig(), _partial_=True)(world=world, pwm=PWM, control_period=0.1)
     tele.reset(seed=0)
     first = tele.read(state())
     assert TeleopEvent.START in first.events and first.target_pose.shape == (6,)
@@ -97,7 +103,7 @@ def test_keyboard_teleop_reads_a_real_pseudo_terminal_without_blocking():
 
     master, slave = pty.openpty()
     with os.fdopen(slave, "r") as stream:
-        tele = KeyboardTeleop(PWM, step_m=0.01, stream=stream)
+        tele = keyboard(step_m=0.01, stream=stream)
         tele.start()
         try:
             assert tele.read(state()).target_pose[0] == 0.0  # nothing typed: returns at once

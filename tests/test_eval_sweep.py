@@ -182,7 +182,7 @@ def test_sweep_protocol_with_an_injected_runner(tmp_path):
         return RolloutResult(success=(spec.seed % 3 != 0), summary={"seed": spec.seed})
 
     eval_dir = str(tmp_path / "eval")
-    ballot = SimBallot(PANEL, error_rate=0.2, seed=3)
+    ballot = SimBallot(PANEL, error_rate=0.2, error_rates={}, seed=3)
     with VoteStore(os.path.join(eval_dir, "votes.sqlite"), PANEL, {"seed": 5}) as store:
         table = run_sweep(ckpts[:1], [0, 1, 2], 2, store=store, ballot=ballot, run_trial=runner,
                           eval_dir=eval_dir, seed=5, progress=False)
@@ -323,7 +323,7 @@ def test_tiny_sweep_on_sim_writes_report_tables_plot_and_best(tiny_run, tmp_path
     from diffusion_framework.data.replay_buffer import ReplayBuffer
     from diffusion_framework.env import factory
     from diffusion_framework.eval.evaluate import evaluate
-    from diffusion_framework.sim.tasks import make_task
+    from helpers_env import sim_world
 
     built = []
 
@@ -364,8 +364,8 @@ def test_tiny_sweep_on_sim_writes_report_tables_plot_and_best(tiny_run, tmp_path
     assert "- layouts: case_seed 1 (training used 0)" in md
     [task] = built
     assert task.case_seed == 1
-    assert _same_layout(task.case_layout(0), make_task("pick_place", case_seed=1).case_layout(0))
-    assert not _same_layout(task.case_layout(0), make_task("pick_place", case_seed=0).case_layout(0))
+    assert _same_layout(task.case_layout(0), sim_world("pick_place", "task.sim.case_seed=1").task.case_layout(0))
+    assert not _same_layout(task.case_layout(0), sim_world("pick_place").task.case_layout(0))
 
     # Every trial is recorded: videos at the control rate, the chunks with their due times, the counts.
     trial = os.path.join(eval_dir, "trials", "epoch=0001", "case_01", "trial_00", "attempt_1")

@@ -1,7 +1,8 @@
 """Experiment presets compose the way `python train.py experiment=<name>` applies them."""
 from hydra import compose, initialize_config_dir
 
-from helpers_train import CONF_DIR, compose_train
+from diffusion_framework.configs import CONF_DIR
+from helpers_train import compose_train
 
 
 def test_cpu_demo_preset_overrides_the_training_defaults():
@@ -41,7 +42,7 @@ def test_each_denoiser_brings_its_own_optimizer_recipe():
     unet, transformer = compose_train(["denoiser=unet"]), compose_train(["denoiser=transformer"])
     assert list(unet.optimizer.betas) == [0.95, 0.999] and list(transformer.optimizer.betas) == [0.9, 0.95]
     assert transformer.optimizer.denoiser_weight_decay == 1.0e-3 > unet.optimizer.denoiser_weight_decay
-    assert transformer.training.lr_warmup_steps == 1000 > unet.training.lr_warmup_steps
+    assert transformer.optimizer.lr_warmup_steps == 1000 > unet.optimizer.lr_warmup_steps
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):  # a Table I job gets its denoiser's
         job = compose(config_name="train", overrides=["+experiment/table1=res34_transformer"])
     assert list(job.optimizer.betas) == [0.9, 0.95]
@@ -51,7 +52,7 @@ def test_each_denoiser_brings_its_own_optimizer_recipe():
 def test_parameter_groups_keep_biases_norms_and_position_embeddings_from_decay():
     import hydra
 
-    from workspaces.train_diffusion_workspace import parameter_groups
+    from diffusion_framework.model.optimizer import parameter_groups
 
     cfg = compose_train(["denoiser=transformer", "denoiser.n_layers=1", "denoiser.width=32", "denoiser.n_heads=2",
                          "task.image_size=[16,16]"])

@@ -36,7 +36,7 @@ def test_a_scripted_teleop_is_refused_without_a_simulated_scene():
 
     env, _, _ = make_fake_env()
     with pytest.raises(ValueError, match="teleop=scripted needs the simulation"):
-        make_teleop({"type": "scripted"}, env)
+        make_teleop(compose_collect(["operator=t", "teleop=scripted"]).teleop, env)
 
 
 def test_task_facts_come_from_the_task_config_with_no_fallback_to_drift_from():
@@ -44,8 +44,9 @@ def test_task_facts_come_from_the_task_config_with_no_fallback_to_drift_from():
 
     cfg = compose_collect(["operator=t", "env.render=false"])
     with make_env(cfg.env, cfg.task) as env:
-        assert (env.task.n_cases, env.task.time_limit_s) == (cfg.task.sim.n_cases, cfg.task.sim.time_limit_s) == (10, 25)
+        assert (env.task.n_cases, env.task.time_limit_s) == (cfg.task.n_cases, cfg.task.time_limit_s) == (10, 25)
+        assert (env.scene.world.task.n_cases, env.scene.world.task.time_limit_s) == (10, 25)  # the sim twin's too
     task = OmegaConf.to_container(cfg.task, resolve=True)
-    del task["sim"]["time_limit_s"]
-    with pytest.raises(KeyError, match=r"task config 'pick_place' \(sim\): missing key 'time_limit_s'"):
+    del task["time_limit_s"]
+    with pytest.raises(KeyError, match=r"task config 'pick_place': missing key 'time_limit_s'"):
         make_env(cfg.env, task)

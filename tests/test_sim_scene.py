@@ -5,17 +5,18 @@ import pytest
 from diffusion_framework.sim.scene import SceneSpec, build_scene_xml
 from diffusion_framework.sim.simulation import quat_to_rotvec, rotvec_to_quat
 from diffusion_framework.sim.tasks import make_task, task_names
-from diffusion_framework.sim.world import make_world, run_expert_episode
+from diffusion_framework.sim.world import run_expert_episode
+from helpers_env import sim_world, task_config
 
 
 def test_scene_xml_disables_shadows_and_offscreen_samples():
-    xml = build_scene_xml(SceneSpec(objects=make_task("pick_place").objects))
+    xml = build_scene_xml(SceneSpec(objects=sim_world("pick_place").task.objects))
     assert '<quality shadowsize="0" offsamples="0"/>' in xml
 
 
 @pytest.mark.parametrize("size", [(96, 96), (64, 80)])
 def test_both_cameras_render_configured_size(size):
-    world = make_world("block_pick", render=True, image_size=size)
+    world = sim_world("block_pick", f"task.image_size=[{size[0]},{size[1]}]", render=True)
     try:
         world.reset(0, seed=0)
         for cam in ("camera_0", "camera_1"):
@@ -28,7 +29,7 @@ def test_both_cameras_render_configured_size(size):
 
 
 def test_wrist_camera_moves_with_the_gripper():
-    world = make_world("pick_place", render=True)
+    world = sim_world("pick_place", render=True)
     try:
         world.reset(0, seed=0)
         before0, before1 = world.sim.render("camera_0"), world.sim.render("camera_1")
@@ -46,7 +47,7 @@ def test_wrist_camera_moves_with_the_gripper():
 
 
 def test_same_seed_same_episode_different_seed_differs():
-    a, b = make_world("pick_place", render=True), make_world("pick_place", render=True)
+    a, b = sim_world("pick_place", render=True), sim_world("pick_place", render=True)
     try:
         a.reset(3, seed=11)
         b.reset(3, seed=11)
@@ -60,17 +61,17 @@ def test_same_seed_same_episode_different_seed_differs():
 
 
 def test_state_only_mode_has_no_renderer():
-    world = make_world("pick_place", render=False)
+    world = sim_world("pick_place")
     assert not world.sim.can_render
     with pytest.raises(RuntimeError, match="state-only"):
         world.sim.render("camera_0")
 
 
 def test_cases_are_fixed_distinct_and_jittered_per_episode():
-    task = make_task("block_pick", n_cases=10, case_seed=0)
+    task = sim_world("block_pick").task
     layouts = [task.case_layout(c) for c in range(10)]
     assert len({tuple(np.round(l["red_cube"][0], 4)) for l in layouts}) == 10
-    again = make_task("block_pick", n_cases=10, case_seed=0)
+    again = sim_world("block_pick").task
     np.testing.assert_array_equal(again.case_layout(4)["red_plate"][0], layouts[4]["red_plate"][0])
     for layout in layouts:  # the left plate really is on the left (smaller y) of the red one
         assert layout["left_plate"][0][1] < layout["red_plate"][0][1]
@@ -88,7 +89,7 @@ def test_registry_knows_the_tasks_and_names_unknown_ones():
 
 
 def test_success_predicate_is_false_at_start_and_while_holding():
-    world = make_world("pick_place", render=False)
+    world = sim_world("pick_place")
     world.reset(0, seed=0)
     assert not world.is_success()
     # carry the bottle over the plate but keep holding it: not a success yet
@@ -114,7 +115,7 @@ def test_rotation_vector_quaternion_round_trip(rng):
 
 
 def test_expert_demos_vary_between_seeds():
-    world = make_world("pick_place", render=False)
+    world = sim_world("pick_place")
     trajectories = []
     for seed in (0, 1):
         world.reset(2, seed=seed)

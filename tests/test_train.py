@@ -123,7 +123,7 @@ def test_policy_learns_the_demonstrated_chunk(tmp_path):
     overrides = [*tiny_overrides([path], "resnet18", "unet"), *SHARED, "encoder.feature_dim=32",
                  "denoiser.down_dims=[32,64]", "policy.noise_scheduler.prediction_type=sample",
                  "dataset.val_ratio=0", "dataloader.batch_size=16", "optimizer.lr=1e-3",
-                 "training.lr_warmup_steps=5", f"training.num_epochs={steps}"]
+                 "optimizer.lr_warmup_steps=5", f"training.num_epochs={steps}"]
     ws = TrainDiffusionWorkspace(compose_train(overrides), output_dir=str(tmp_path / "run"))
     ws.setup()
     assert len(ws.train_loader) == 1  # one batch per epoch: every window, in a seeded order
@@ -178,7 +178,7 @@ def test_train_py_multi_task_end_to_end(tmp_path):
 def test_table1_ablation_preset_holds_the_four_combinations():
     from hydra import compose, initialize_config_dir
 
-    from helpers_train import CONF_DIR
+    from diffusion_framework.configs import CONF_DIR
 
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         cfg = compose(config_name="train", overrides=["experiment=table1_ablation"], return_hydra_config=True)

@@ -105,12 +105,12 @@ def test_sim_ballot_is_reproducible_and_errs_at_its_rate():
 
 def test_sim_ballot_rejects_bad_config_and_hardware_trials():
     with pytest.raises(ValueError, match="unknown evaluators"):
-        SimBallot(["a"], error_rates={"zed": 0.1})
+        SimBallot(["a"], error_rate=0.0, error_rates={"zed": 0.1}, seed=0)
     with pytest.raises(ValueError, match=r"\[0, 1\]"):
-        SimBallot(["a"], error_rate=1.5)
+        SimBallot(["a"], error_rate=1.5, error_rates={}, seed=0)
     with pytest.raises(ValueError, match="success predicate"):
-        SimBallot(["a"]).vote("a", TrialForVote(TrialKey("c", 0, 0), success=None))
-    with pytest.raises(ValueError, match="ballot.kind"):
+        SimBallot(["a"], error_rate=0.0, error_rates={}, seed=0).vote("a", TrialForVote(TrialKey("c", 0, 0), success=None))
+    with pytest.raises(ValueError, match="ballot config: no _target_"):
         make_ballot({"kind": "email"}, ["a"])
 
 
@@ -122,7 +122,7 @@ def test_terminal_ballot_hides_votes_and_reasks_on_bad_keys():
         prompts.append(text)
         return next(answers)
 
-    ballot = TerminalBallot(prompt=prompt, show=shown.append)
+    ballot = TerminalBallot(["ann", "bob"], clear_screen=True, prompt=prompt, show=shown.append)
     trial = TrialForVote(TrialKey("epoch=0100", 2, 3))
     assert ballot.vote("ann", trial) is True
     assert ballot.vote("bob", trial) is False

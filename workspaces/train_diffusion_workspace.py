@@ -64,22 +64,6 @@ def dataset_paths(cfg: DictConfig) -> list[str]:
     return paths
 
 
-def parameter_groups(model: DiffusionPolicy, weight_decay: float, denoiser_weight_decay: float) -> list[dict]:
-    """AdamW groups as Diffusion Policy forms them: the encoder decays by `weight_decay`, the denoiser's
-    weight matrices by `denoiser_weight_decay`; its biases, norms and position embeddings never decay."""
-    encoder, decay, no_decay = [], [], []
-    for name, param in model.named_parameters():
-        if not name.startswith("denoiser."):
-            encoder.append(param)
-        elif param.ndim < 2 or name.endswith("_pos"):
-            no_decay.append(param)
-        else:
-            decay.append(param)
-    return [{"params": encoder, "weight_decay": float(weight_decay)},
-            {"params": decay, "weight_decay": float(denoiser_weight_decay)},
-            {"params": no_decay, "weight_decay": 0.0}]
-
-
 POSITIVE_KEYS = ("training.num_epochs", "training.checkpoint_every", "dataloader.batch_size",
                  "val_dataloader.batch_size")
 
@@ -102,10 +86,8 @@ class TrainDiffusionWorkspace(BaseWorkspace):
         self.device = resolve_device(cfg.training.device)
         self.model: DiffusionPolicy = hydra.utils.instantiate(cfg.policy).to(self.device)
         self.ema = EMA(self.model, **cfg.ema) if cfg.training.use_ema else None
-        self.optimizer = torch.optim.AdamW(
-            parameter_groups(self.model, cfg.optimizer.weight_decay, cfg.optimizer.denoiser_weight_decay),
-            lr=cfg.optimizer.lr, betas=tuple(cfg.optimizer.betas), eps=cfg.optimizer.eps,
-            fused=bool(cfg.optimizer.fused))
+        self.recipe = hydra.utils.instantiate(cfg.optimizer)
+        self.optimizer = self.recipe.build(self.model)
         self.loader_generator = torch.Generator()
         self.lr_scheduler = None  # needs the number of batches per epoch; built in run()
         self.amp = bool(cfg.training.amp)
@@ -232,7 +214,7 @@ class TrainDiffusionWorkspace(BaseWorkspace):
         self.train_set, self.val_set = self._datasets()
         self.train_loader, self.val_loader = self._loaders(self.train_set, self.val_set)
         self.lr_scheduler = get_scheduler(
-            cfg.training.lr_scheduler, self.optimizer, num_warmup_steps=cfg.training.lr_warmup_steps,
+            cfg.training.lr_scheduler, self.optimizer, num_warmup_steps=self.recipe.lr_warmup_steps,
             num_training_steps=self.total_steps,
         )
         self._register_state()

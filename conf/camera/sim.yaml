@@ -1,8 +1,6 @@
-# Offscreen MuJoCo cameras: camera_0 global view (placed here), camera_1 on the wrist.
-type: sim
-setup: default            # recorded as the episodes' camera_setup
-global_camera:           # high and steep: the table fills the frame, so small objects stay visible at 32x32
-  pos: [0.38, 0.0, 0.62]
-  lookat: [-0.02, 0.0, 0.02]
-  fovy: 48
-latency_s: {camera_0: 0.0, camera_1: 0.0}   # simulated pipeline delay: frames arrive this much later
+# Offscreen MuJoCo cameras: camera_0 global view, camera_1 on the wrist. The default global placement
+# (high and steep: the table fills the frame, so small objects stay visible at 32x32) and the knobs:
+# diffusion_framework/env/cameras/rigs.py (SimCameraRig).
+defaults:
+  - /schema/camera/sim@_here_
+  - _self_

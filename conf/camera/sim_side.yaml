@@ -1,6 +1,6 @@
 # The global camera moved to the side (camera-placement generalization); the wrist camera is fixed.
 defaults:
-  - sim
+  - /schema/camera/sim@_here_
   - _self_
 setup: side
 global_camera:

@@ -27,9 +27,9 @@ denoiser:
 training:
   max_steps: 2000                # the budget, in gradient steps (12 epochs of the demo's 80 demonstrations)
   checkpoint_every: 4            # epochs
-  lr_warmup_steps: 50
 optimizer:
   lr: 1.0e-3
+  lr_warmup_steps: 50
 dataloader:
   batch_size: 32
   num_workers: 0                 # the buffer is in memory; workers only add copies on 2 cores

@@ -1,6 +1,5 @@
-# Simulated 2-finger gripper arm in end-effector space (mocap target, slide-joint fingers).
-type: sim
-physics_timestep: 0.004
-gripper_pwm:              # servo pulse width (us): open .. closed, mapped linearly to finger opening
-  open_us: 1000
-  closed_us: 2000
+# The simulated 2-finger gripper arm in end-effector space (mocap target, slide-joint fingers).
+# Knobs and defaults: diffusion_framework/env/robots/sim_robot.py (SimArm).
+defaults:
+  - /schema/robot/sim@_here_
+  - _self_

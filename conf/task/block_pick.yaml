@@ -8,10 +8,10 @@ shape_meta:
     camera_1: {type: rgb}
     state: {type: low_dim, keys: [robot_eef_pose, robot_gripper_pwm], shape: [7]}
   action: {shape: [7]}
+n_cases: 10
+time_limit_s: 40
 sim:
   task: block_pick
-  n_cases: 10
-  time_limit_s: 40
   case_seed: 0                # the 10 cases (initial layouts) derive from it
   jitter_m: 0.01              # per-episode placement noise around the case layout (m)
   jitter_yaw: 0.15            # ... and yaw noise (rad)

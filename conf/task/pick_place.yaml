@@ -8,10 +8,10 @@ shape_meta:
     camera_1: {type: rgb}     # wrist view
     state: {type: low_dim, keys: [robot_eef_pose, robot_gripper_pwm], shape: [7]}
   action: {shape: [7]}        # target eef pose (x y z ox oy oz) + gripper PWM
-sim:
+n_cases: 10                   # the task's cases (initial layouts), on hardware as in the simulation
+time_limit_s: 25              # an episode or trial ends after this long
+sim:                          # the simulated twin
   task: pick_place            # name in diffusion_framework.sim.tasks
-  n_cases: 10
-  time_limit_s: 25
   case_seed: 0                # the 10 cases (initial layouts) derive from it
   jitter_m: 0.01              # per-episode placement noise around the case layout (m)
   jitter_yaw: 0.15            # ... and yaw noise (rad)

@@ -19,11 +19,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from diffusion_framework.configs import CONF_DIR
 from diffusion_framework.data.contract import POSITION
 from diffusion_framework.env.safety import clamp_target
 
 CROSSING_FRACTION = 0.5  # midpoints: less sensitive than onsets to how image change grows with motion
-CONF_DIR = os.path.join(os.path.dirname(__file__), "..", "..", "conf")
 MEASURED_LATENCY_FILE = os.path.join(CONF_DIR, "env", "latency", "measured.yaml")
 
 
@@ -118,15 +118,13 @@ def measure_latency(env, distance_m: float = 0.02, move_s: float = 0.05, moves: 
 
 def main(argv: list[str] | None = None) -> LatencyEstimate:
     """Compose collect.yaml's env and task with the command line's overrides, measure, write."""
-    from hydra import compose, initialize_config_dir  # noqa: PLC0415
-
+    from diffusion_framework.configs import compose_config  # noqa: PLC0415
     from diffusion_framework.env.factory import make_env  # noqa: PLC0415
 
     overrides = list(sys.argv[1:] if argv is None else argv)
     out = next((o.split("=", 1)[1] for o in overrides if o.startswith("out=")), None)
     overrides = [o for o in overrides if not o.startswith("out=")]
-    with initialize_config_dir(config_dir=os.path.abspath(CONF_DIR), version_base="1.3"):
-        cfg = compose(config_name="collect", overrides=["operator=calibrate", *overrides])
+    cfg = compose_config("collect", ["operator=calibrate", *overrides])
     with make_env(cfg.env, cfg.task) as env:
         env.home()  # hardware: where the arm is free to move; the sim has no home pose and resets
         env.reset(case=0, seed=0)

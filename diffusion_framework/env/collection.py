@@ -164,10 +164,11 @@ def run_episode(env: RobotEnv, teleop: Teleop, case: int, meta: dict, summary: C
 
 
 def collect(env: RobotEnv, teleop: Teleop, n_episodes: int, operator: str, *, start_case: int = 0,
-            discard_failed: bool = True, seed: int = 0, realtime: bool = False, progress: bool = True,
-            max_attempts: int | None = None, extra_meta: dict | None = None) -> CollectionSummary:
+            seed: int = 0, progress: bool = True, max_attempts: int | None = None,
+            extra_meta: dict | None = None) -> CollectionSummary:
     """Save `n_episodes` episodes, cycling through the task's cases (a discarded case is retried, so
-    every case gets its share), giving up after `max_attempts` episodes (default 3 * n + 10).
+    every case gets its share), giving up after `max_attempts` episodes (default 3 * n + 10). Episode
+    seeds derive from `seed`; the teleop says whether failed episodes are dropped and time is paced.
 
     Ctrl-C or SIGTERM discards only the episode in flight (saved ones are already on disk); the
     robot is stopped on every way out.
@@ -190,7 +191,7 @@ def collect(env: RobotEnv, teleop: Teleop, n_episodes: int, operator: str, *, st
                 meta = {"operator": operator, "case": case, **(extra_meta or {})}
                 saved_before = summary.saved
                 run_episode(env, teleop, case, meta, summary, seed=seed * 1_000_003 + attempt,
-                            discard_failed=discard_failed, time_limit_s=time_limit, realtime=realtime,
+                            discard_failed=teleop.discard_failed, time_limit_s=time_limit, realtime=teleop.realtime,
                             check_interrupt=interrupt.check)
                 attempt += 1
                 bar.update(summary.saved - saved_before)
@@ -212,11 +213,9 @@ def run_collect(cfg) -> CollectionSummary:
 
     with make_env(cfg.env, cfg.task, replay_buffer_path=cfg.dataset_path) as env:
         teleop = make_teleop(cfg.teleop, env)
-        if cfg.teleop.type == "keyboard":
+        if teleop.help():
             print(teleop.help())  # noqa: T201 - operator instructions
         summary = collect(env, teleop, int(cfg.n_episodes), str(cfg.operator), start_case=int(cfg.start_case),
-                          discard_failed=bool(cfg.teleop.get("discard_failed", True)),
-                          seed=int(cfg.teleop.get("seed", 0)), realtime=bool(cfg.teleop.get("realtime", False)),
-                          progress=bool(cfg.get("progress", True)), max_attempts=cfg.get("max_attempts"))
+                          seed=int(cfg.seed), progress=bool(cfg.progress), max_attempts=cfg.max_attempts)
     print(summary.render())  # noqa: T201 - the CLI's result
     return summary

@@ -14,10 +14,11 @@ from diffusion_framework.common.clock import Clock
 from diffusion_framework.data.contract import POSE, POSITION, PWM, ROTATION
 from diffusion_framework.env.action_queue import ActionCounts, schedule_actions
 from diffusion_framework.env.cameras.base import Camera, Frame
-from diffusion_framework.env.homing import HomeConfig, homing_path
+from diffusion_framework.env.config import EnvSettings
+from diffusion_framework.env.homing import homing_path
 from diffusion_framework.env.recorder import EpisodeRecorder
 from diffusion_framework.env.robots.base import Robot, RobotState
-from diffusion_framework.env.safety import SafetyLimits, UnsafeActionError, clamp_pwm, clamp_target
+from diffusion_framework.env.safety import UnsafeActionError, clamp_pwm, clamp_target
 from diffusion_framework.env.scene import OperatorScene, Scene
 
 log = logging.getLogger(__name__)
@@ -25,9 +26,12 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class TaskInfo:
+    """The task facts hardware uses too: how many cases, how long an episode may run, the image size."""
+
     name: str
     n_cases: int
     time_limit_s: float
+    image_size: tuple[int, int]
     dataset_path: str | None = None
 
 
@@ -78,25 +82,20 @@ class RobotEnv:
     (hardware), a thread of the env's own, so the arm keeps moving while the policy thinks.
     """
 
-    def __init__(self, robot: Robot, cameras: dict[str, Camera], clock: Clock, *, control_hz: float = 10.0,
-                 n_obs_steps: int = 2, action_horizon_s: float = 2.0, robot_action_latency_s: float = 0.0,
-                 robot_obs_latency_s: float = 0.0, safety: SafetyLimits | None = None, scene: Scene | None = None,
-                 task: TaskInfo | None = None, replay_buffer=None, camera_setup: str = "default",
-                 seed: int = 0, history_len: int = 64, home: HomeConfig | None = None,
-                 control_thread: bool = False):
-        if control_hz <= 0 or n_obs_steps < 1:
-            raise ValueError(f"RobotEnv: need control_hz > 0 and n_obs_steps >= 1, got {control_hz}, {n_obs_steps}")
+    def __init__(self, robot: Robot, cameras: dict[str, Camera], clock: Clock, *, settings: EnvSettings | None = None,
+                 scene: Scene | None = None, task: TaskInfo | None = None, replay_buffer=None,
+                 camera_setup: str = "default", history_len: int = 64, control_thread: bool = False):
         self.robot, self.cameras, self.clock = robot, dict(cameras), clock
+        self.settings = settings or EnvSettings()
         self.scene = scene or OperatorScene()
-        self.control_period = 1.0 / control_hz
-        self.n_obs_steps = int(n_obs_steps)
-        self.action_horizon_s = float(action_horizon_s)
-        self.robot_action_latency_s = float(robot_action_latency_s)
-        self.robot_obs_latency_s = float(robot_obs_latency_s)
-        self.safety = safety or SafetyLimits()
+        self.control_period = 1.0 / self.settings.control_hz
+        self.action_horizon_s = float(self.settings.action_horizon_s)
+        self.robot_action_latency_s = float(self.settings.latency.robot_action_s)
+        self.robot_obs_latency_s = float(self.settings.latency.robot_obs_s)
+        self.safety = self.settings.safety
         self.task = task
         self.camera_setup = camera_setup
-        self.seed = int(seed)
+        self.seed = int(self.settings.seed)
         self._replay_buffer = replay_buffer  # a ReplayBuffer, a path or None
         self._owns_buffer = False
         self._states: deque[RobotState] = deque(maxlen=history_len)
@@ -108,7 +107,7 @@ class RobotEnv:
         self._episodes_reset = 0
         self.case: int | None = None
         self.stats = EpisodeStats()
-        self.home_config = home or HomeConfig()
+        self.home_config = self.settings.home
         self._queue: deque[_Queued] = deque()
         self._next_tick = float("inf")  # no control ticks before the first reset
         self._lock = threading.RLock()
@@ -185,23 +184,26 @@ class RobotEnv:
                 break
         return best
 
-    def _reference_times(self) -> np.ndarray:
+    def _reference_times(self, n_steps: int) -> np.ndarray:
         source = self._frames[next(iter(self.cameras))] if self.cameras else self._states
-        times = [x.timestamp for x in list(source)[-self.n_obs_steps:]]
-        return np.array([times[0]] * (self.n_obs_steps - len(times)) + times, np.float64)
+        times = [x.timestamp for x in list(source)[-n_steps:]]
+        return np.array([times[0]] * (n_steps - len(times)) + times, np.float64)
 
     def _aligned(self, t: float) -> tuple[RobotState, dict[str, Frame]]:
         """The robot state and each camera's frame at (the newest at or before) time `t`."""
         return (self._at_or_before(self._states, t),
                 {name: self._at_or_before(self._frames[name], t) for name in self.cameras})
 
-    def get_obs(self) -> dict[str, np.ndarray]:
-        """The last n_obs_steps frames per camera, the robot state at each frame's capture time, times."""
+    def get_obs(self, n_steps: int = 1) -> dict[str, np.ndarray]:
+        """The last `n_steps` frames per camera (a policy's n_obs_steps), the robot state at each frame's
+        capture time, and those times."""
+        if n_steps < 1:
+            raise ValueError(f"RobotEnv.get_obs: n_steps must be >= 1, got {n_steps}")
         with self._lock:
             self._raise_control_error()
             if not self._states:
                 raise RuntimeError("RobotEnv.get_obs before reset()")
-            times = self._reference_times()
+            times = self._reference_times(n_steps)
             steps = [self._aligned(t) for t in times]
         obs = {name: np.stack([frames[name].rgb for _, frames in steps]) for name in self.cameras}
         obs["robot_eef_pose"] = np.stack([state.eef_pose for state, _ in steps]).astype(np.float32)
@@ -424,7 +426,7 @@ class RobotEnv:
         self.robot.command(sent, pwm, at_time)
         self._last_target, self._last_sent, self._last_pwm = target, sent, pwm
         if self._recorder.active:  # the row: the command sent now, with what get_obs()[-1] shows now
-            state, frames = self._aligned(self._reference_times()[-1])
+            state, frames = self._aligned(self._reference_times(1)[-1])
             self._recorder.add(self.clock.now(), state, frames, np.concatenate([target, [pwm]]))
         self.stats.ticks += 1
 

@@ -1,29 +1,33 @@
-"""Build a RobotEnv (and the matching teleoperator) from the Hydra config groups env/ robot/ camera/ task/."""
+"""Build a RobotEnv, its simulated world and its teleoperator from the composed Hydra configs.
+
+`env=sim|real` names a typed config (`diffusion_framework.env.config`) whose `_target_` is one of the
+two builders below; Hydra hands them the robot, camera rig, safety limits, latencies and homing as
+their dataclasses (or, for a hardware robot, the adapter its `_target_` names). Teleops are built the
+same way, with the env's parts they need passed in.
+"""
 from __future__ import annotations
 
 from typing import Any, Mapping
 
+from hydra.utils import get_class, instantiate
+
 from diffusion_framework.common.clock import SimClock, WallClock
-from diffusion_framework.data.contract import CAMERA_KEYS
-from diffusion_framework.env.cameras.base import Camera
+from diffusion_framework.env.cameras.rigs import OpenCVCameraRig, RealSenseCameraRig, SimCameraRig
+from diffusion_framework.env.config import EnvSettings
 from diffusion_framework.env.env import RobotEnv, TaskInfo
-from diffusion_framework.env.homing import HomeConfig
-from diffusion_framework.env.robots.base import GripperPWM
-from diffusion_framework.env.safety import SafetyLimits
+from diffusion_framework.env.robots.base import Robot
+from diffusion_framework.env.robots.sim_robot import SimArm
 from diffusion_framework.env.scene import OperatorScene, SimScene
 from diffusion_framework.env.teleop.base import Teleop
+
+HARDWARE_RIGS = (OpenCVCameraRig, RealSenseCameraRig)
 
 
 def _plain(cfg) -> dict:
     """OmegaConf node or mapping -> plain dict (resolved)."""
-    try:
-        from omegaconf import OmegaConf  # noqa: PLC0415
+    from omegaconf import OmegaConf  # noqa: PLC0415
 
-        if OmegaConf.is_config(cfg):
-            return OmegaConf.to_container(cfg, resolve=True)
-    except ImportError:  # pragma: no cover - omegaconf is a dependency
-        pass
-    return dict(cfg)
+    return OmegaConf.to_container(cfg, resolve=True) if OmegaConf.is_config(cfg) else dict(cfg)
 
 
 def _require(cfg: Mapping, key: str, where: str) -> Any:
@@ -32,102 +36,87 @@ def _require(cfg: Mapping, key: str, where: str) -> Any:
     return cfg[key]
 
 
-def _task_info(task: dict) -> TaskInfo:
-    """The task facts the env needs, from the task config's own values (no fallbacks to drift from them)."""
+def task_info(cfg_task) -> TaskInfo:
+    """The task facts collection and evaluation use, from the task config's own values (no fallbacks)."""
+    task = _plain(cfg_task)
     name = _require(task, "name", "task config")
-    sim = _require(task, "sim", f"task config {name!r}")
-    return TaskInfo(name=name, n_cases=int(_require(sim, "n_cases", f"task config {name!r} (sim)")),
-                    time_limit_s=float(_require(sim, "time_limit_s", f"task config {name!r} (sim)")),
+    where = f"task config {name!r}"
+    info = TaskInfo(name=name, n_cases=int(_require(task, "n_cases", where)),
+                    time_limit_s=float(_require(task, "time_limit_s", where)),
+                    image_size=tuple(int(v) for v in _require(task, "image_size", where)),
                     dataset_path=task.get("dataset_path"))
+    if info.n_cases < 1 or not info.time_limit_s > 0:
+        raise ValueError(f"{where}: need n_cases >= 1 and time_limit_s > 0, got {info.n_cases}, {info.time_limit_s}")
+    return info
 
 
-def make_world(cfg_env, cfg_task):
-    """The simulated task world for (env, task) configs; state-only when `env.render` is false."""
-    from diffusion_framework.sim.world import make_world as _make_world  # noqa: PLC0415 - sim only
+def make_sim_task(cfg_task):
+    """The simulated twin of a task config: its `sim` block names it and sets its layout knobs."""
+    from diffusion_framework.sim.tasks import make_task  # noqa: PLC0415 - sim only
 
-    env, task = _plain(cfg_env), _plain(cfg_task)
-    sim = dict(_require(task, "sim", f"task config {task.get('name')!r}"))
-    cams = env.get("cameras", {})
-    name = sim.pop("task")
-    return _make_world(name, render=bool(env.get("render", True)), image_size=tuple(task["image_size"]),
-                       timestep=float(_require(_require(env, "robot", "env config"), "physics_timestep",
-                                               "env config (robot)")),
-                       global_camera=cams.get("global_camera"), **sim)
+    info, task = task_info(cfg_task), _plain(cfg_task)
+    sim = dict(_require(task, "sim", f"task config {info.name!r}"))
+    return make_task(_require(sim, "task", f"task config {info.name!r} (sim)"), n_cases=info.n_cases,
+                     time_limit_s=info.time_limit_s, **{k: v for k, v in sim.items() if k != "task"})
 
 
-def _make_cameras(cams: dict, image_size, clock, sim=None) -> dict[str, Camera]:
-    kind = _require(cams, "type", "camera config")
-    latency = cams.get("latency_s", {})
-    if kind == "sim":
-        from diffusion_framework.env.cameras.sim_camera import SimCamera  # noqa: PLC0415
+def make_world(cfg_task, render: bool = True, arm: SimArm | None = None, rig: SimCameraRig | None = None):
+    """The simulated world of a task config, with the arm's physics and the rig's global camera."""
+    from diffusion_framework.sim.world import SimWorld  # noqa: PLC0415 - sim only
 
-        return {} if not sim.can_render else {k: SimCamera(sim, k, latency.get(k, 0.0)) for k in CAMERA_KEYS}
-    if kind == "opencv":
-        from diffusion_framework.env.cameras.opencv_camera import OpenCVCamera  # noqa: PLC0415
-
-        sources = _require(cams, "sources", "camera config (opencv)")
-        return {k: OpenCVCamera(sources[k], image_size, latency.get(k, 0.0), clock) for k in CAMERA_KEYS}
-    if kind == "realsense":
-        from diffusion_framework.env.cameras.realsense_camera import RealSenseCamera  # noqa: PLC0415
-
-        serials = _require(cams, "serials", "camera config (realsense)")
-        return {k: RealSenseCamera(serials[k], image_size, latency_s=latency.get(k, 0.0), clock=clock)
-                for k in CAMERA_KEYS}
-    raise ValueError(f"camera config: unknown type {kind!r}; expected sim, opencv or realsense")
+    arm, rig = arm or SimArm(), rig or SimCameraRig()
+    return SimWorld(make_sim_task(cfg_task), image_size=task_info(cfg_task).image_size, render=render,
+                    timestep=arm.physics_timestep, global_camera=rig.global_camera)
 
 
 def make_env(cfg_env, cfg_task, replay_buffer_path: str | None = None) -> RobotEnv:
-    """RobotEnv for `env=<sim|...>` and `task=<name>`; `replay_buffer_path` is where saved episodes go."""
-    env, task = _plain(cfg_env), _plain(cfg_task)
-    task_info = _task_info(task)  # before anything is built: a bad task config leaks nothing
-    robot_cfg = _require(env, "robot", "env config")
-    cams_cfg = _require(env, "cameras", "env config")
-    pwm = GripperPWM(**robot_cfg.get("gripper_pwm", {}))
-    latency = env.get("latency", {})
-    sim = None
-    if robot_cfg.get("type") == "sim":
-        from diffusion_framework.env.robots.sim_robot import SimRobot  # noqa: PLC0415
+    """RobotEnv for `env=<sim|real>` and `task=<name>`; `replay_buffer_path` is where saved episodes go."""
+    task = task_info(cfg_task)  # before anything is built: a bad task config leaks nothing
+    if "_target_" not in cfg_env:
+        raise ValueError(f"env config: no _target_ (compose it from conf/env/, e.g. env=sim); got keys {sorted(cfg_env)}")
+    build = instantiate(cfg_env, _convert_="object", _partial_=True)  # the run-time parts are passed as they are
+    return build(task=task, task_config=cfg_task, replay_buffer=replay_buffer_path)
 
-        scene = SimScene(make_world(cfg_env, cfg_task))
-        sim = scene.world.sim
-        robot = SimRobot(sim, pwm, command_latency_s=float(latency.get("robot_action_s", 0.0)),
-                         state_latency_s=float(latency.get("robot_obs_s", 0.0)))
-        clock = SimClock(lambda: sim.time, robot.step_until)
-    elif "_target_" in robot_cfg:  # a hardware adapter: any Robot subclass, built by Hydra
-        from hydra.utils import instantiate  # noqa: PLC0415
 
-        robot = instantiate({k: v for k, v in robot_cfg.items() if k != "type"})
-        clock, scene = WallClock(), OperatorScene()
-    else:
-        raise ValueError(f"robot config: type {robot_cfg.get('type')!r} is not 'sim' and has no _target_ "
-                         "(the class of your Robot adapter)")
-    cameras = _make_cameras(cams_cfg, tuple(task["image_size"]), clock, sim)
-    return RobotEnv(robot, cameras, clock, control_hz=float(env.get("control_hz", 10)),
-                    n_obs_steps=int(env.get("n_obs_steps", 2)),
-                    action_horizon_s=float(env.get("action_horizon_s", 2.0)),
-                    robot_action_latency_s=float(latency.get("robot_action_s", 0.0)),
-                    robot_obs_latency_s=float(latency.get("robot_obs_s", 0.0)),
-                    safety=SafetyLimits(**env.get("safety", {})), scene=scene, task=task_info,
-                    replay_buffer=replay_buffer_path, camera_setup=str(cams_cfg.get("setup", "default")),
-                    seed=int(env.get("seed", 0)), home=HomeConfig(**env.get("home", {})),
-                    control_thread=isinstance(clock, WallClock))
+def _expect(value, kind, key: str, expected: str):
+    if not isinstance(value, kind):
+        raise ValueError(f"{key}: expected {expected}, got {value!r}")
+    return value
+
+
+def build_sim_env(*, task: TaskInfo, task_config, robot: SimArm, cameras: SimCameraRig, render: bool,
+                  replay_buffer=None, **settings) -> RobotEnv:
+    """env=sim: the task's MuJoCo world, its arm and (unless `render` is false) its two cameras."""
+    from diffusion_framework.env.robots.sim_robot import SimRobot  # noqa: PLC0415
+
+    arm = _expect(robot, SimArm, "env.robot", "the simulated arm (robot=sim)")
+    rig = _expect(cameras, SimCameraRig, "env.cameras", "a simulated camera rig (camera=sim, sim_side)")
+    settings = EnvSettings(**settings)
+    scene = SimScene(make_world(task_config, render, arm, rig))
+    sim = scene.world.sim
+    sim_robot = SimRobot(sim, arm.gripper_pwm, command_latency_s=settings.latency.robot_action_s,
+                         state_latency_s=settings.latency.robot_obs_s)
+    return RobotEnv(sim_robot, rig.open(sim) if render else {}, SimClock(lambda: sim.time, sim_robot.step_until),
+                    settings=settings, scene=scene, task=task, replay_buffer=replay_buffer, camera_setup=rig.setup)
+
+
+def build_real_env(*, task: TaskInfo, task_config, robot: Robot, cameras, replay_buffer=None, **settings) -> RobotEnv:
+    """env=real: a Robot adapter and a camera rig on the wall clock, the env's control thread sending
+    actions at their times; a person arranges each case."""
+    _expect(robot, Robot, "env.robot", "a Robot adapter (env.robot._target_: the class of your arm's adapter)")
+    rig = _expect(cameras, HARDWARE_RIGS, "env.cameras", "a hardware camera rig (camera=opencv, realsense)")
+    clock = WallClock()
+    return RobotEnv(robot, rig.open(task.image_size, clock), clock, settings=EnvSettings(**settings),
+                    scene=OperatorScene(), task=task, replay_buffer=replay_buffer, camera_setup=rig.setup,
+                    control_thread=True)
 
 
 def make_teleop(cfg_teleop, env: RobotEnv) -> Teleop:
-    teleop = _plain(cfg_teleop)
-    kind = _require(teleop, "type", "teleop config")
-    if kind == "scripted":
-        from diffusion_framework.env.teleop.scripted import ScriptedTeleop  # noqa: PLC0415
-
+    """The teleop `cfg_teleop._target_` names, given the env's gripper range and control period (and,
+    for the scripted expert, the simulated world it reads)."""
+    deps = {"pwm": env.robot.pwm, "control_period": env.control_period}
+    if get_class(_require(cfg_teleop, "_target_", "teleop config")).reads_sim_world:
         if not isinstance(env.scene, SimScene):
             raise ValueError("teleop=scripted needs the simulation (env=sim): the expert reads true object poses")
-        return ScriptedTeleop(env.scene.world, env.robot.pwm, env.control_period, seed=int(teleop.get("seed", 0)),
-                              noise_std_m=float(teleop.get("noise_std_m", 0.0)),
-                              noise_time_s=float(teleop.get("noise_time_s", 0.8)),
-                              return_home=bool(teleop.get("return_home", True)))
-    if kind == "keyboard":
-        from diffusion_framework.env.teleop.keyboard import KeyboardTeleop  # noqa: PLC0415
-
-        return KeyboardTeleop(env.robot.pwm, step_m=float(teleop.get("step_m", 0.01)),
-                              step_rad=float(teleop.get("step_rad", 0.05)))
-    raise ValueError(f"teleop config: unknown type {kind!r}; expected scripted or keyboard")
+        deps["world"] = env.scene.world
+    return instantiate(cfg_teleop, _convert_="object", _partial_=True)(**deps)

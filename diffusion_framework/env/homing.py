@@ -10,7 +10,7 @@ from diffusion_framework.data.contract import POSITION, ROTATION
 from diffusion_framework.env.pose_math import matrix_to_rotvec, rotation_distance, rotvec_to_matrix
 
 
-@dataclass(frozen=True)
+@dataclass
 class HomeConfig:
     """`env.home`: the TCP pose (x y z + rotation vector, robot base frame) the arm returns to before
     every episode and trial on hardware; None: no homing (the simulation resets instead)."""

@@ -13,7 +13,7 @@ class UnsafeActionError(RuntimeError):
     """Too many non-finite actions in one episode, or a non-finite robot state."""
 
 
-@dataclass(frozen=True)
+@dataclass
 class SafetyLimits:
     """`workspace_low/high`: TCP box (m). `max_translation_per_step` (m) and `max_rotation_per_step`
     (rad) bound how far one control step's target may lie from the previous target.

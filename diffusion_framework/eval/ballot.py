@@ -12,8 +12,10 @@ from __future__ import annotations
 import getpass
 import hashlib
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping, Protocol, Sequence
+
+from hydra.utils import instantiate
 
 import numpy as np
 
@@ -30,6 +32,8 @@ class TrialForVote:
 
 
 class Ballot(Protocol):
+    name: str  # shown in the report: sim, terminal
+
     def vote(self, evaluator: str, trial: TrialForVote) -> bool: ...
 
 
@@ -42,8 +46,10 @@ def stable_int(*parts: object) -> int:
 class SimBallot:
     """Simulated evaluators: the truth is the success predicate, flipped with each one's error rate."""
 
-    def __init__(self, evaluators: Sequence[str], error_rate: float = 0.0,
-                 error_rates: Mapping[str, float] | None = None, seed: int = 0) -> None:
+    name = "sim"
+
+    def __init__(self, evaluators: Sequence[str], *, error_rate: float, error_rates: Mapping[str, float],
+                 seed: int) -> None:
         rates = {e: float(error_rate) for e in evaluators}
         unknown = set(error_rates or {}) - set(rates)
         if unknown:
@@ -76,13 +82,18 @@ CLEAR = "\033[2J\033[H"
 class TerminalBallot:
     """People at the robot vote in turn; typed keys are hidden and no vote is ever displayed."""
 
-    def __init__(self, prompt: Callable[[str], str] = getpass.getpass,
-                 show: Callable[[str], Any] | None = None, clear_screen: bool = True) -> None:
+    name = "terminal"
+
+    def __init__(self, evaluators: Sequence[str], *, clear_screen: bool, prompt: Callable[[str], str] = getpass.getpass,
+                 show: Callable[[str], Any] | None = None) -> None:
+        self.evaluators = list(evaluators)
         self.prompt = prompt
         self.show = show or (lambda text: sys.stderr.write(text + "\n"))
         self.clear_screen = clear_screen
 
     def vote(self, evaluator: str, trial: TrialForVote) -> bool:
+        if evaluator not in self.evaluators:
+            raise KeyError(f"TerminalBallot: {evaluator!r} is not on the panel {self.evaluators}")
         if self.clear_screen:
             self.show(CLEAR)
         recording = f" (recording: {trial.record_dir})" if trial.record_dir else ""
@@ -97,12 +108,27 @@ class TerminalBallot:
         return answer in YES
 
 
-def make_ballot(cfg: Mapping[str, Any], evaluators: Sequence[str]) -> Ballot:
-    """Build the ballot named by ``cfg["kind"]`` (conf/ballot/*.yaml)."""
-    kind = cfg.get("kind")
-    if kind == "sim":
-        return SimBallot(evaluators, error_rate=cfg.get("error_rate", 0.0),
-                         error_rates=dict(cfg.get("error_rates") or {}), seed=cfg.get("seed", 0))
-    if kind == "terminal":
-        return TerminalBallot(clear_screen=bool(cfg.get("clear_screen", True)))
-    raise ValueError(f"ballot.kind must be 'sim' or 'terminal', got {kind!r}")
+@dataclass
+class SimBallotConfig:
+    """ballot=sim: each simulated evaluator votes against the predicate with `error_rate` (per-evaluator
+    overrides in `error_rates`, e.g. {evaluator_3: 0.2}); votes are seeded by (`seed`, evaluator, trial)."""
+
+    _target_: str = "diffusion_framework.eval.ballot.SimBallot"
+    error_rate: float = 0.05
+    error_rates: dict[str, float] = field(default_factory=dict)
+    seed: int = 0
+
+
+@dataclass
+class TerminalBallotConfig:
+    """ballot=terminal: each evaluator in turn types y/n; `clear_screen` before each turn."""
+
+    _target_: str = "diffusion_framework.eval.ballot.TerminalBallot"
+    clear_screen: bool = True
+
+
+def make_ballot(cfg, evaluators: Sequence[str]) -> Ballot:
+    """The ballot `cfg._target_` names (conf/ballot/*.yaml) for this panel of evaluators."""
+    if "_target_" not in cfg:
+        raise ValueError(f"ballot config: no _target_ (compose it from conf/ballot/, e.g. ballot=sim); got {dict(cfg)}")
+    return instantiate(cfg, _convert_="object", _partial_=True)(list(evaluators))

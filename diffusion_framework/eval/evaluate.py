@@ -176,7 +176,6 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     heldout_trials = heldout_trials_of(cfg)
     train_cfg = OmegaConf.create(load_checkpoint(checkpoints[0].path)["cfg"])
     task_cfg, layouts = eval_task(train_cfg.task, cfg.case_seed)
-    env_cfg = OmegaConf.merge(cfg.env, {"n_obs_steps": int(train_cfg.n_obs_steps)})
     evaluators = [str(e) for e in cfg.evaluators]
     pcfg = cfg.policy
 
@@ -187,7 +186,7 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
         return policy, policy_cfg
 
     episodes_path = os.path.join(eval_dir, "rollouts.zarr") if cfg.rollout.record_video else None
-    with make_env(env_cfg, task_cfg, replay_buffer_path=episodes_path) as env:
+    with make_env(cfg.env, task_cfg, replay_buffer_path=episodes_path) as env:
         if layouts and not env.scene.simulated:
             raise ValueError(f"case_seed={layouts['case_seed']}: only the simulation (env=sim) draws layouts; "
                              "on hardware set case_seed=null")
@@ -200,7 +199,7 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
         protocol = {"seed": int(cfg.seed), "ballot": _plain(cfg.ballot), "policy": _plain(pcfg),
                     "time_limit_s": rollout.time_limit_s, "latency_s": rollout.latency_s,
                     **optional_timing(rollout),
-                    "env": _plain(env_cfg), **optional_protocol(heldout_trials, layouts)}
+                    "env": _plain(cfg.env), **optional_protocol(heldout_trials, layouts)}
         runner = PolicyTrialRunner(env, load, rollout, _plain(train_cfg.task.shape_meta), stop_key=cfg.stop_key,
                                    ready=arrange_each_case(env))
         ballot = make_ballot(_plain(cfg.ballot), evaluators)
@@ -215,7 +214,7 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
             trials = [{"checkpoint": o.checkpoint, "case": o.case, "trial": o.trial,
                        **store.rollout(TrialKey(o.checkpoint, o.case, o.trial))} for o in store.outcomes()]
     info = {"run_dir": str(cfg.run_dir), **run_description(_plain(train_cfg)), "evaluators": evaluators,
-            "ballot": str(cfg.ballot.kind), "n_trials": int(cfg.n_trials), "cases": cases,
+            "ballot": ballot.name, "n_trials": int(cfg.n_trials), "cases": cases,
             "policy": f"{'EMA' if pcfg.use_ema else 'raw'} weights, {pcfg.scheduler} {pcfg.num_inference_steps} steps, "
                       f"{pcfg.precision}",
             "time_limit_s": rollout.time_limit_s,

@@ -131,7 +131,7 @@ def run_rollout(env, policy, shape_meta: Mapping[str, Any], case: int, cfg: Roll
     inference_s: list[float] = []
     end = "time_limit"
     while True:
-        obs = env.get_obs()
+        obs = env.get_obs(policy.n_obs_steps)
         success = _success(env)
         if success:
             end = "success"

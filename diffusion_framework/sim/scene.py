@@ -40,7 +40,7 @@ class ObjectSpec:
         raise ValueError(f"object {self.name!r}: unsupported kind {self.kind!r} (box, cylinder, capsule, sphere)")
 
 
-@dataclass(frozen=True)
+@dataclass
 class CameraPlacement:
     """A fixed camera looking from `pos` at `lookat` with vertical field of view `fovy` (degrees)."""
 

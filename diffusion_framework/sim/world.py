@@ -35,12 +35,6 @@ class SimWorld:
         self.sim.close()
 
 
-def make_world(task_name: str, render: bool = True, image_size=(96, 96), timestep: float = PHYSICS_TIMESTEP,
-               global_camera: dict | None = None, **task_params) -> SimWorld:
-    return SimWorld(make_task(task_name, **task_params), image_size=image_size, render=render, timestep=timestep,
-                    global_camera=CameraPlacement(**global_camera) if global_camera else None)
-
-
 def run_expert_episode(world: SimWorld, case: int, seed: int, control_hz: float = 10.0) -> tuple[bool, float]:
     """Roll the expert out directly on the simulation (no env); returns (success, duration_s)."""
     world.reset(case, seed)

@@ -14,7 +14,7 @@ class RobotState:
     gripper_pwm: float
 
 
-@dataclass(frozen=True)
+@dataclass
 class GripperPWM:
     """Linear map between a servo pulse width (microseconds) and how far the gripper is closed."""
 

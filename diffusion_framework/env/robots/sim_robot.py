@@ -2,13 +2,27 @@
 from __future__ import annotations
 
 from collections import deque
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from diffusion_framework.data.contract import POSITION, ROTATION
 from diffusion_framework.env.robots.base import GripperPWM, Robot, RobotState
-from diffusion_framework.sim.scene import FINGER_TRAVEL
+from diffusion_framework.sim.scene import FINGER_TRAVEL, PHYSICS_TIMESTEP
 from diffusion_framework.sim.simulation import Simulation
+
+
+@dataclass
+class SimArm:
+    """robot=sim: the simulated 2-finger arm in end-effector space (mocap target, slide-joint fingers).
+    `physics_timestep`: seconds per MuJoCo step; `gripper_pwm`: the servo range mapped onto the fingers."""
+
+    physics_timestep: float = PHYSICS_TIMESTEP
+    gripper_pwm: GripperPWM = field(default_factory=GripperPWM)
+
+    def __post_init__(self):
+        if not self.physics_timestep > 0:
+            raise ValueError(f"env.robot.physics_timestep must be > 0 s, got {self.physics_timestep}")
 
 
 class SimRobot(Robot):

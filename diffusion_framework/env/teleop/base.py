@@ -35,6 +35,19 @@ class TeleopCommand:
 
 
 class Teleop(ABC):
+    """A device the env reads once per tick. Built by `make_teleop` from a teleop config's `_target_` as
+    `cls(pwm=, control_period=, **config)`, plus `world=` when `reads_sim_world` (the scripted expert).
+    `discard_failed`: collection drops episodes that fail the task's success predicate; `realtime`: the
+    simulation is paced at wall speed for a person."""
+
+    reads_sim_world = False
+    discard_failed = False
+    realtime = False
+
+    def help(self) -> str | None:
+        """Instructions for the operator, printed before collection; None: nothing to say."""
+        return None
+
     def start(self) -> None:
         """Open the device."""
 

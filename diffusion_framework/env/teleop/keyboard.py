@@ -69,16 +69,18 @@ def keys_to_command(keys: str, state: KeyboardState, robot_state: RobotState, pw
 
 
 class KeyboardTeleop(Teleop):
-    def __init__(self, pwm: GripperPWM, step_m: float = 0.01, step_rad: float = 0.05, stream=None):
+    def __init__(self, pwm: GripperPWM, control_period: float, *, step_m: float, step_rad: float,
+                 discard_failed: bool, realtime: bool, stream=None):
         self.pwm = pwm
+        self.control_period = control_period
         self.step_m = step_m
         self.step_rad = step_rad
+        self.discard_failed, self.realtime = bool(discard_failed), bool(realtime)
         self.stream = stream or sys.stdin
         self.state = KeyboardState()
         self._saved_tty = None
 
-    @staticmethod
-    def help() -> str:
+    def help(self) -> str:
         return __doc__.split("Keys", 1)[1]
 
     def start(self) -> None:
@@ -113,3 +115,15 @@ class KeyboardTeleop(Teleop):
 
             termios.tcsetattr(self.stream.fileno(), termios.TCSADRAIN, self._saved_tty)
             self._saved_tty = None
+
+
+@dataclass
+class KeyboardTeleopConfig:
+    """teleop=keyboard: jog by `step_m` metres and `step_rad` radians per key press; the person saves or
+    discards each episode (`discard_failed: false`); simulated time runs at wall speed (`realtime`)."""
+
+    _target_: str = "diffusion_framework.env.teleop.keyboard.KeyboardTeleop"
+    step_m: float = 0.01
+    step_rad: float = 0.05
+    discard_failed: bool = False
+    realtime: bool = True

@@ -1,6 +1,8 @@
 """The task's scripted expert as a teleoperator (generates demonstrations in the simulation)."""
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from diffusion_framework.env.robots.base import GripperPWM, RobotState
@@ -49,14 +51,17 @@ class ScriptedTeleop(Teleop):
     and the arm has risen clear of it, as a person would press save, instead of after the way home.
     """
 
-    def __init__(self, world: SimWorld, pwm: GripperPWM, control_period: float, seed: int = 0,
-                 noise_std_m: float = 0.0, noise_time_s: float = 0.8, return_home: bool = True):
+    reads_sim_world = True
+
+    def __init__(self, world: SimWorld, pwm: GripperPWM, control_period: float, *, noise_std_m: float,
+                 noise_time_s: float, return_home: bool, discard_failed: bool):
         self.world = world
         self.pwm = pwm
         self.control_period = control_period
         self.noise_std_m, self.noise_time_s = float(noise_std_m), float(noise_time_s)
         self.return_home = bool(return_home)
-        self.reset(seed)  # sets the episode's expert, noise and start flag
+        self.discard_failed = bool(discard_failed)
+        self.reset(0)  # sets the episode's expert, noise and start flag; collection resets each episode
 
     def reset(self, seed: int | None = None) -> None:
         self._seed = seed if seed is not None else self._seed + 1
@@ -75,3 +80,17 @@ class ScriptedTeleop(Teleop):
             events.add(TeleopEvent.SAVE)
         return TeleopCommand(np.concatenate([cmd.pos, cmd.rotvec]), self.pwm.from_closure(cmd.close),
                              frozenset(events), perturbation=self._noise(cmd.noise_scale))
+
+
+@dataclass
+class ScriptedTeleopConfig:
+    """teleop=scripted: the task's expert (simulation only). `noise_std_m` > 0: noise injection, executed
+    targets wander this far (m, per axis) off the expert's path, changing course every `noise_time_s`;
+    the recorded actions stay the expert's. `return_home: false` ends a demonstration once the task is
+    done and the arm has risen clear of it. `discard_failed`: failed episodes are not saved."""
+
+    _target_: str = "diffusion_framework.env.teleop.scripted.ScriptedTeleop"
+    noise_std_m: float = 0.0
+    noise_time_s: float = 0.8
+    return_home: bool = True
+    discard_failed: bool = True

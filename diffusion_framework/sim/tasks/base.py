@@ -34,8 +34,8 @@ class Task(ABC):
     table_low: ClassVar[tuple[float, float]] = (-0.14, -0.24)
     table_high: ClassVar[tuple[float, float]] = (0.14, 0.24)
 
-    def __init__(self, n_cases: int = 10, case_seed: int = 0, jitter_m: float = 0.01,
-                 jitter_yaw: float = 0.15, time_limit_s: float = 30.0):
+    def __init__(self, *, n_cases: int, time_limit_s: float, case_seed: int, jitter_m: float, jitter_yaw: float):
+        """The values come from the task's config (conf/task/<name>.yaml), their only copy."""
         if n_cases < 1:
             raise ValueError(f"task {self.name}: n_cases must be >= 1, got {n_cases}")
         self.n_cases = int(n_cases)

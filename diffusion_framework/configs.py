@@ -1,0 +1,48 @@
+"""The typed configs behind conf/: each component's yaml starts from one of these schemas.
+
+A schema holds the component's defaults (its only copy) and its types; Hydra merges the yaml and
+the command line onto it, so a misspelt key or a value of the wrong type is an error naming the
+key before anything runs. Call `register_configs()` before composing (the entry points and the test
+helpers do); the yaml files name the schemas as `/schema/<group>/<name>@_here_`.
+"""
+from __future__ import annotations
+
+import os
+
+from hydra import compose, initialize_config_dir
+from hydra.core.config_store import ConfigStore
+from omegaconf import DictConfig
+
+from diffusion_framework.env.cameras.rigs import OpenCVCameraRig, RealSenseCameraRig, SimCameraRig
+from diffusion_framework.env.config import RealEnvConfig, SimEnvConfig
+from diffusion_framework.env.robots.sim_robot import SimArm
+from diffusion_framework.env.teleop.keyboard import KeyboardTeleopConfig
+from diffusion_framework.env.teleop.scripted import ScriptedTeleopConfig
+from diffusion_framework.eval.ballot import SimBallotConfig, TerminalBallotConfig
+from diffusion_framework.model.optimizer import AdamWRecipeConfig
+
+CONF_DIR = os.path.normpath(os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "conf"))
+
+SCHEMAS = {
+    "env": {"sim": SimEnvConfig, "real": RealEnvConfig},
+    "robot": {"sim": SimArm},
+    "camera": {"sim": SimCameraRig, "opencv": OpenCVCameraRig, "realsense": RealSenseCameraRig},
+    "teleop": {"scripted": ScriptedTeleopConfig, "keyboard": KeyboardTeleopConfig},
+    "ballot": {"sim": SimBallotConfig, "terminal": TerminalBallotConfig},
+    "optimizer": {"adamw": AdamWRecipeConfig},
+}
+
+
+def register_configs() -> None:
+    """Store every schema in Hydra's ConfigStore (idempotent)."""
+    store = ConfigStore.instance()
+    for group, schemas in SCHEMAS.items():
+        for name, node in schemas.items():
+            store.store(group=f"schema/{group}", name=name, node=node)
+
+
+def compose_config(name: str, overrides: list[str] = (), config_dir: str = CONF_DIR) -> DictConfig:
+    """conf/<name>.yaml composed with `overrides`, as `python <name>.py <overrides>` would compose it."""
+    register_configs()
+    with initialize_config_dir(config_dir=os.path.abspath(config_dir), version_base="1.3"):
+        return compose(config_name=name, overrides=list(overrides))
