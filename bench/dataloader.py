@@ -34,15 +34,16 @@ from tqdm.auto import tqdm
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from diffusion_framework.data.codecs import image_codec_available  # noqa: E402
+from diffusion_framework.data.contract import ACTION_DIM, CAMERA_KEYS, GLOBAL_CAMERA, POSE_DIM, WRIST_CAMERA  # noqa: E402
 from diffusion_framework.data.dataset import EpisodeDataset  # noqa: E402
 from diffusion_framework.data.obs import raw_obs_to_policy_obs  # noqa: E402
 from diffusion_framework.data.replay_buffer import ReplayBuffer, is_image_key  # noqa: E402
 from diffusion_framework.data.sampler import SequenceSampler  # noqa: E402
 
 SHAPE_META = {
-    "obs": {"camera_0": {"type": "rgb"}, "camera_1": {"type": "rgb"},
-            "state": {"type": "low_dim", "keys": ["robot_eef_pose", "robot_gripper_pwm"], "shape": [7]}},
-    "action": {"shape": [7]},
+    "obs": {GLOBAL_CAMERA: {"type": "rgb"}, WRIST_CAMERA: {"type": "rgb"},
+            "state": {"type": "low_dim", "keys": ["robot_eef_pose", "robot_gripper_pwm"], "shape": [ACTION_DIM]}},
+    "action": {"shape": [ACTION_DIM]},
 }
 N_EPISODES, N_STEPS, IMAGE = 100, 300, (96, 96)
 HORIZON, N_OBS, N_ACT, BATCH = 16, 2, 8, 64
@@ -77,14 +78,14 @@ def build_buffer(path: Path, compressor: str, chunk_frames: int) -> dict:
     t0 = time.perf_counter()
     with ReplayBuffer.create(path, image_compressor=compressor, image_chunk_frames=chunk_frames, overwrite=True) as rb:
         for ep in tqdm(range(N_EPISODES), desc=f"building {path.name}", file=sys.stderr):
-            pose = np.cumsum(rng.normal(0, 0.01, size=(N_STEPS, 6)), axis=0).astype(np.float32)
+            pose = np.cumsum(rng.normal(0, 0.01, size=(N_STEPS, POSE_DIM)), axis=0).astype(np.float32)
             rb.add_episode({
                 "timestamp": 0.1 * np.arange(N_STEPS, dtype=np.float64),
                 "robot_eef_pose": pose,
                 "robot_gripper_pwm": rng.uniform(0, 255, size=(N_STEPS, 1)).astype(np.float32),
                 "action": np.concatenate([pose, rng.uniform(0, 255, size=(N_STEPS, 1))], 1).astype(np.float32),
-                "camera_0": synthetic_frames(rng, N_STEPS, 20),
-                "camera_1": synthetic_frames(rng, N_STEPS, 140),
+                GLOBAL_CAMERA: synthetic_frames(rng, N_STEPS, 20),
+                WRIST_CAMERA: synthetic_frames(rng, N_STEPS, 140),
             }, dict(operator="bench", task="bench", case=ep % 10, camera_setup="default",
                     start_time=float(ep), fps=10.0, success=True))
     return {"built": True, "write_s": time.perf_counter() - t0}
@@ -110,7 +111,7 @@ class ZarrSlicingDataset(torch.utils.data.Dataset):
         mem = rb.to_memory([k for k in rb.keys() if not is_image_key(k)])
         self.sampler = SequenceSampler(rb.episode_ends, HORIZON, N_OBS, N_ACT)
         root = zarr.open_group(str(path), mode="r")
-        self.readers = {k: (ZarrWindowReader(root[f"data/{k}"]), N_OBS) for k in ("camera_0", "camera_1")}
+        self.readers = {k: (ZarrWindowReader(root[f"data/{k}"]), N_OBS) for k in CAMERA_KEYS}
         self.readers.update({k: (mem.reader(k), N_OBS) for k in ("robot_eef_pose", "robot_gripper_pwm")})
         self.readers["action"] = (mem.reader("action"), None)
 
@@ -150,7 +151,7 @@ def samples_per_second(dataset: torch.utils.data.Dataset, workers: int, seconds:
 def window_read_ms(path: Path, n: int = 300) -> dict:
     """Microbenchmark: one camera's 2-frame window, zarr slicing vs direct chunk reads."""
     rb = ReplayBuffer.open(path)
-    arr, direct = zarr.open_group(str(path), mode="r")["data/camera_0"], rb.reader("camera_0").read
+    arr, direct = zarr.open_group(str(path), mode="r")[f"data/{GLOBAL_CAMERA}"], rb.reader(GLOBAL_CAMERA).read
     starts = np.random.default_rng(0).integers(0, rb.n_steps - 2, n)
     out = {}
     for name, read in (("zarr", lambda a: arr[a:a + 2]), ("direct", lambda a: direct(a, a + 2))):
@@ -165,8 +166,8 @@ def codec_figures(root: Path, n_frames: int = 300) -> None:
     """Per image compressor: size ratio, write and read cost per frame (one 300-step episode)."""
     rng = np.random.default_rng(1)
     frames = synthetic_frames(rng, n_frames, 20)
-    episode = {"timestamp": 0.1 * np.arange(n_frames), "action": np.zeros((n_frames, 7), np.float32),
-               "camera_0": frames}
+    episode = {"timestamp": 0.1 * np.arange(n_frames), "action": np.zeros((n_frames, ACTION_DIM), np.float32),
+               GLOBAL_CAMERA: frames}
     meta = dict(operator="bench", task="bench", case=0, camera_setup="default", start_time=0.0, fps=10.0,
                 success=True)
     for compressor in ("lz4", "zstd", "jpegxl", "jpeg2k"):
@@ -178,12 +179,12 @@ def codec_figures(root: Path, n_frames: int = 300) -> None:
         with ReplayBuffer.create(path, image_compressor=compressor, overwrite=True) as rb:
             rb.add_episode(episode, meta)
         write = time.perf_counter() - t0
-        reader = ReplayBuffer.open(path).reader("camera_0")
+        reader = ReplayBuffer.open(path).reader(GLOBAL_CAMERA)
         t0 = time.perf_counter()
         got = np.concatenate([reader.read(i, i + 1) for i in range(n_frames)])
         read = time.perf_counter() - t0
         assert np.array_equal(got, frames), f"{compressor} is not lossless"
-        stored = sum(f.stat().st_size for f in (path / "data" / "camera_0").rglob("*") if f.is_file())
+        stored = sum(f.stat().st_size for f in (path / "data" / GLOBAL_CAMERA).rglob("*") if f.is_file())
         emit(figure="codec", compressor=compressor, compression_ratio=round(frames.nbytes / stored, 2),
              write_ms_per_frame=round(1e3 * write / n_frames, 3), read_ms_per_frame=round(1e3 * read / n_frames, 3))
 

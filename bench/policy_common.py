@@ -9,6 +9,8 @@ import torch
 from hydra import compose, initialize_config_dir
 from omegaconf import DictConfig, OmegaConf
 
+from diffusion_framework.data.contract import ACTION_DIM, CAMERA_KEYS, POSE, PWM
+
 CONF_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "conf")
 TABLE1 = [("resnet18", "unet"), ("resnet18", "transformer"), ("resnet34", "transformer"),
           ("fpn_resnet34", "transformer")]
@@ -40,8 +42,8 @@ def synthetic_raw(n: int, rng: np.random.Generator) -> np.ndarray:
 def fit_synthetic_normalizer(policy: torch.nn.Module, seed: int = 0, n_windows: int = 100) -> None:
     rng = np.random.default_rng(seed)
     policy.fit_normalizer({
-        "action": synthetic_raw(n_windows * policy.horizon, rng).reshape(n_windows, policy.horizon, 7),
-        "state": synthetic_raw(n_windows * policy.n_obs_steps, rng).reshape(n_windows, policy.n_obs_steps, 7)})
+        "action": synthetic_raw(n_windows * policy.horizon, rng).reshape(n_windows, policy.horizon, ACTION_DIM),
+        "state": synthetic_raw(n_windows * policy.n_obs_steps, rng).reshape(n_windows, policy.n_obs_steps, ACTION_DIM)})
 
 
 def synthetic_batch(batch: int, seed: int = 0, image_size: int = IMAGE_SIZE, n_obs_steps: int = N_OBS_STEPS) -> dict:
@@ -50,9 +52,9 @@ def synthetic_batch(batch: int, seed: int = 0, image_size: int = IMAGE_SIZE, n_o
     rng = np.random.default_rng(seed)
     image = (batch, n_obs_steps, 3, image_size, image_size)
     return {
-        "obs": {"camera_0": torch.rand(image, generator=g), "camera_1": torch.rand(image, generator=g),
-                "state": torch.from_numpy(synthetic_raw(batch * n_obs_steps, rng).reshape(batch, n_obs_steps, 7))},
-        "action": torch.from_numpy(synthetic_raw(batch * HORIZON, rng).reshape(batch, HORIZON, 7)),
+        "obs": {**{cam: torch.rand(image, generator=g) for cam in CAMERA_KEYS},
+                "state": torch.from_numpy(synthetic_raw(batch * n_obs_steps, rng).reshape(batch, n_obs_steps, ACTION_DIM))},
+        "action": torch.from_numpy(synthetic_raw(batch * HORIZON, rng).reshape(batch, HORIZON, ACTION_DIM)),
     }
 
 
@@ -90,9 +92,9 @@ def synthetic_loader(cfg: DictConfig, batch: int, n_episodes: int = 4, n_steps: 
     for ep in range(n_episodes):
         raw = synthetic_raw(n_steps, rng)
         buffer.add_episode({
-            "timestamp": 0.1 * np.arange(n_steps), "robot_eef_pose": raw[:, :6], "robot_gripper_pwm": raw[:, 6:],
+            "timestamp": 0.1 * np.arange(n_steps), "robot_eef_pose": raw[:, POSE], "robot_gripper_pwm": raw[:, PWM:],
             "action": synthetic_raw(n_steps, rng),
-            **{cam: rng.integers(0, 256, (n_steps, h, w, 3), dtype=np.uint8) for cam in ("camera_0", "camera_1")},
+            **{cam: rng.integers(0, 256, (n_steps, h, w, 3), dtype=np.uint8) for cam in CAMERA_KEYS},
         }, dict(operator="bench", task="bench", case=ep, camera_setup="default", start_time=float(ep), fps=10.0,
                 success=True))
     dataset = EpisodeDataset(buffer, OmegaConf.to_container(cfg.task.shape_meta, resolve=True), cfg.horizon,

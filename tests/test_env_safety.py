@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
+from diffusion_framework.common.rotation import (limit_rotation_step, matrix_to_rotvec, rotation_distance,
+                                                 rotvec_to_matrix)
 from diffusion_framework.env.action_queue import schedule_actions
-from diffusion_framework.env.pose_math import (limit_rotation_step, matrix_to_rotvec, rotation_distance,
-                                               rotvec_to_matrix)
 from diffusion_framework.env.safety import SafetyLimits, clamp_target
 
 LIMITS = SafetyLimits(workspace_low=(-0.2, -0.2, 0.02), workspace_high=(0.2, 0.2, 0.3),

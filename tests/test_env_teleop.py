@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from diffusion_framework.env.pose_math import rotation_distance
+from diffusion_framework.common.rotation import rotation_distance
 from diffusion_framework.env.robots.base import GripperPWM, RobotState
 from diffusion_framework.env.teleop.base import ClutchedPoseMapper, TeleopEvent
 from diffusion_framework.env.teleop.keyboard import KeyboardState, KeyboardTeleop, keys_to_command

@@ -8,9 +8,7 @@ import pytest
 import torch
 from torch import nn
 
-from diffusion_framework.data import EpisodeDataset, ReplayBuffer
-from diffusion_framework.data.normalizer import LinearNormalizer
-from diffusion_framework.data.rotation import (
+from diffusion_framework.common.rotation import (
     matrix_to_rotvec,
     pose9d_to_pose,
     pose_to_pose9d,
@@ -18,6 +16,8 @@ from diffusion_framework.data.rotation import (
     rotvec_to_matrix,
     rotvec_to_rot6d,
 )
+from diffusion_framework.data import EpisodeDataset, ReplayBuffer
+from diffusion_framework.data.normalizer import LinearNormalizer
 from helpers_data import SHAPE_META, episode_meta, make_episode
 
 

@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
+from diffusion_framework.common.rotation import quat_to_rotvec, rotvec_to_quat
 from diffusion_framework.sim.scene import SceneSpec, build_scene_xml
-from diffusion_framework.sim.simulation import quat_to_rotvec, rotvec_to_quat
 from diffusion_framework.sim.tasks import make_task, task_names
 from diffusion_framework.sim.world import make_world, run_expert_episode
 

@@ -6,7 +6,10 @@ come from `camera_0` (the global view) and `camera_1` (the wrist).
 """
 POSITION = slice(0, 3)
 ROTATION = slice(3, 6)
-POSE = slice(0, 6)
-PWM = 6
-ACTION_DIM = 7
-CAMERA_KEYS = ("camera_0", "camera_1")  # global, wrist
+POSE_DIM = 6
+POSE = slice(0, POSE_DIM)
+PWM = POSE_DIM
+ACTION_DIM = POSE_DIM + 1
+GLOBAL_CAMERA = "camera_0"
+WRIST_CAMERA = "camera_1"
+CAMERA_KEYS = (GLOBAL_CAMERA, WRIST_CAMERA)

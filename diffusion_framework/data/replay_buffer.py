@@ -45,7 +45,7 @@ import zarr
 from tqdm.auto import tqdm
 
 from diffusion_framework.data.codecs import ChunkReader, NumpyReader, describe_codecs, image_encoding, lowdim_encoding
-from diffusion_framework.data.contract import ACTION_DIM
+from diffusion_framework.data.contract import ACTION_DIM, POSE_DIM
 
 FORMAT_NAME = "diffusion_framework.replay_buffer"
 FORMAT_VERSION = 1
@@ -54,7 +54,7 @@ FORMAT_VERSION = 1
 # IMAGE_PREFIX are RGB frames; any other key is free, typed by its first episode.
 KNOWN_KEYS: dict[str, tuple[np.dtype, tuple[int, ...]]] = {
     "timestamp": (np.dtype(np.float64), ()),
-    "robot_eef_pose": (np.dtype(np.float32), (6,)),
+    "robot_eef_pose": (np.dtype(np.float32), (POSE_DIM,)),
     "robot_gripper_pwm": (np.dtype(np.float32), (1,)),
     "action": (np.dtype(np.float32), (ACTION_DIM,)),
 }

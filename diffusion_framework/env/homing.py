@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from diffusion_framework.data.contract import POSITION, ROTATION
-from diffusion_framework.env.pose_math import matrix_to_rotvec, rotation_distance, rotvec_to_matrix
+from diffusion_framework.common.rotation import matrix_to_rotvec, rotation_distance, rotvec_to_matrix
+from diffusion_framework.data.contract import POSE_DIM, POSITION, ROTATION
 
 
 @dataclass(frozen=True)
@@ -23,7 +23,7 @@ class HomeConfig:
     timeout_s: float = 10.0  # after the path: how long the arm may take to settle within tolerance
 
     def __post_init__(self):
-        if self.pose is not None and (len(self.pose) != 6 or not np.all(np.isfinite(self.pose))):
+        if self.pose is not None and (len(self.pose) != POSE_DIM or not np.all(np.isfinite(self.pose))):
             raise ValueError(f"env.home.pose: expected 6 finite numbers (x y z rx ry rz), got {self.pose}")
         if not (self.speed_m_s > 0 and self.speed_rad_s > 0):
             raise ValueError(f"env.home: speeds must be > 0, got {self.speed_m_s} m/s, {self.speed_rad_s} rad/s")

@@ -5,8 +5,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from diffusion_framework.common.rotation import limit_rotation_step
 from diffusion_framework.data.contract import POSITION, ROTATION
-from diffusion_framework.env.pose_math import limit_rotation_step
 
 
 class UnsafeActionError(RuntimeError):

@@ -20,16 +20,18 @@ from diffusers import DDIMScheduler, DDPMScheduler, DPMSolverMultistepScheduler,
 from torch import nn
 from torch.profiler import record_function
 
-from diffusion_framework.data.contract import POSE, POSITION, PWM
+from diffusion_framework.common.rotation import pose9d_to_pose, pose_to_pose9d
+from diffusion_framework.data.contract import ACTION_DIM, POSE, POSITION, PWM
 from diffusion_framework.data.normalizer import LinearNormalizer
 from diffusion_framework.data.obs import images_to_float
-from diffusion_framework.data.rotation import pose9d_to_pose, pose_to_pose9d
 from diffusion_framework.model.encoders import ObsEncoder
 
 POSE_KEY = "robot_eef_pose"
 SCHEDULERS = {"ddpm": DDPMScheduler, "ddim": DDIMScheduler, "dpmsolver++": DPMSolverMultistepScheduler,
               "unipc": UniPCMultistepScheduler}
-ROTATION_6D_DIMS = slice(3, 9)  # of the 10-D learning pose: xyz, 6-D rotation, PWM
+POSE_9D = slice(0, 9)  # of the 10-D learning pose: xyz, 6-D rotation, PWM
+ROTATION_6D_DIMS = slice(POSITION.stop, POSE_9D.stop)
+LEARNING_DIM = POSE_9D.stop + 1  # then the PWM
 
 
 def pose_pwm_to_learning(x: torch.Tensor) -> torch.Tensor:
@@ -39,7 +41,7 @@ def pose_pwm_to_learning(x: torch.Tensor) -> torch.Tensor:
 
 def learning_to_pose_pwm(x: torch.Tensor) -> torch.Tensor:
     """(..., 10) -> (..., 7); inverse of `pose_pwm_to_learning`."""
-    return torch.cat([pose9d_to_pose(x[..., :9]), x[..., 9:]], dim=-1)
+    return torch.cat([pose9d_to_pose(x[..., POSE_9D]), x[..., POSE_9D.stop:]], dim=-1)
 
 
 class DiffusionPolicy(nn.Module):
@@ -78,14 +80,14 @@ class DiffusionPolicy(nn.Module):
         pose_keys = [k for k in self.low_dim_keys if list(obs_meta[k].get("keys", []))[:1] == [POSE_KEY]]
         self.rotated_keys = set()
         if rotation_6d:
-            if self.action_dim != 7:
+            if self.action_dim != ACTION_DIM:
                 raise ValueError(
                     f"rotation_6d needs 7-D pose+PWM actions; shape_meta.action.shape={self.action_dim}"
                 )
             for key in pose_keys:
-                if int(obs_meta[key]["shape"][0]) == 7:
+                if int(obs_meta[key]["shape"][0]) == ACTION_DIM:
                     self.rotated_keys.add(key)
-                    obs_meta[key]["shape"] = [10]
+                    obs_meta[key]["shape"] = [LEARNING_DIM]
         self.relative_position = relative_position
         self.pose_obs_key = pose_keys[0] if pose_keys else None
         if relative_position and self.pose_obs_key is None:
@@ -104,7 +106,7 @@ class DiffusionPolicy(nn.Module):
 
     @property
     def learning_action_dim(self) -> int:
-        return 10 if self.rotation_6d else self.action_dim
+        return LEARNING_DIM if self.rotation_6d else self.action_dim
 
     @property
     def device(self) -> torch.device:

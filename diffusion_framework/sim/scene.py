@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from diffusion_framework.data.contract import GLOBAL_CAMERA, WRIST_CAMERA
+
 FINGER_TRAVEL = 0.045  # metres each finger slides outwards from the centre line
 PHYSICS_TIMESTEP = 0.004  # seconds per physics step, unless conf/robot/sim.yaml says otherwise
 FINGER_HALF_THICKNESS = 0.006
@@ -110,13 +112,13 @@ def build_scene_xml(spec: SceneSpec) -> str:
   <worldbody>
     <light pos="0 0 1.5" dir="0 0 -1" directional="true" castshadow="false" diffuse="0.5 0.5 0.5"/>
     <geom name="table" type="box" pos="0 0 -0.02" size="0.45 0.55 0.02" material="table" friction="0.8 0.01 0.001"/>
-    <camera name="camera_0" pos="{_fmt(cam.pos)}" xyaxes="{_fmt(look_at_xyaxes(cam.pos, cam.lookat))}" fovy="{cam.fovy}"/>
+    <camera name="{GLOBAL_CAMERA}" pos="{_fmt(cam.pos)}" xyaxes="{_fmt(look_at_xyaxes(cam.pos, cam.lookat))}" fovy="{cam.fovy}"/>
     <body name="eef_target" mocap="true" pos="{_fmt(spec.home)}"/>
     <body name="gripper" pos="{_fmt(spec.home)}" gravcomp="1">
       <freejoint name="gripper_joint"/>
       <geom name="palm" type="box" pos="0 0 {PALM_HEIGHT}" size="0.022 0.06 0.012" rgba="0.25 0.25 0.28 1" mass="0.4"/>
       <geom name="wrist" type="cylinder" pos="0 0 {PALM_HEIGHT + 0.05}" size="0.025 0.04" rgba="0.6 0.6 0.62 1" mass="0.2"/>
-      <camera name="camera_1" pos="-0.055 0 {PALM_HEIGHT + 0.01}" euler="0 -18 -90" fovy="{spec.wrist_fovy}"/>
+      <camera name="{WRIST_CAMERA}" pos="-0.055 0 {PALM_HEIGHT + 0.01}" euler="0 -18 -90" fovy="{spec.wrist_fovy}"/>
       <body name="finger_left" pos="0 0 0" gravcomp="1">
         <joint name="finger_left_joint" type="slide" axis="0 1 0" range="0 {FINGER_TRAVEL}" damping="2" armature="0.01"/>
         <geom name="finger_left_geom" type="box" pos="0 {FINGER_HALF_THICKNESS} {finger_z}" size="0.011 {FINGER_HALF_THICKNESS} 0.037"

@@ -13,46 +13,9 @@ if os.environ["MUJOCO_GL"] == "osmesa" and importlib.util.find_spec("triton") is
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
+from diffusion_framework.common.rotation import quat_to_rotvec, quat_to_yaw, rotvec_to_quat, slerp, yaw_to_quat  # noqa: E402
+from diffusion_framework.data.contract import CAMERA_KEYS  # noqa: E402
 from diffusion_framework.sim.scene import FINGER_TRAVEL, SceneSpec, build_scene_xml  # noqa: E402
-
-CAMERA_NAMES = ("camera_0", "camera_1")
-
-
-def quat_to_rotvec(quat: np.ndarray) -> np.ndarray:
-    """MuJoCo quaternion (w x y z) -> rotation vector (axis * angle, angle in [0, pi])."""
-    q = np.asarray(quat, float)
-    q = q / np.linalg.norm(q)
-    if q[0] < 0:
-        q = -q
-    vel = np.zeros(3)
-    mujoco.mju_quat2Vel(vel, q, 1.0)
-    return vel
-
-
-def rotvec_to_quat(rotvec: np.ndarray) -> np.ndarray:
-    rotvec = np.asarray(rotvec, float)
-    angle = float(np.linalg.norm(rotvec))
-    quat = np.array([1.0, 0.0, 0.0, 0.0])
-    if angle > 1e-12:
-        mujoco.mju_axisAngle2Quat(quat, rotvec / angle, angle)
-    return quat
-
-
-def yaw_quat(yaw: float) -> np.ndarray:
-    return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
-
-
-def _slerp(q0: np.ndarray, q1: np.ndarray, s: float) -> np.ndarray:
-    if np.dot(q0, q1) < 0:
-        q1 = -q1
-    dot = float(np.clip(np.dot(q0, q1), -1.0, 1.0))
-    if dot > 0.9995:
-        q = q0 + s * (q1 - q0)
-    else:
-        theta = np.arccos(dot)
-        q = (np.sin((1 - s) * theta) * q0 + np.sin(s * theta) * q1) / np.sin(theta)
-    return q / np.linalg.norm(q)
-
 
 class Simulation:
     """Physics, the gripper's end-effector target interpolation, object poses and offscreen rendering.
@@ -90,7 +53,7 @@ class Simulation:
         t0, t1 = self._seg_t
         s = 1.0 if t1 <= t0 else float(np.clip((t - t0) / (t1 - t0), 0.0, 1.0))
         self.data.mocap_pos[self._mocap] = self._seg_pos[0] + s * (self._seg_pos[1] - self._seg_pos[0])
-        self.data.mocap_quat[self._mocap] = _slerp(self._seg_quat[0], self._seg_quat[1], s)
+        self.data.mocap_quat[self._mocap] = slerp(self._seg_quat[0], self._seg_quat[1], s)
 
     # ---- reset and objects --------------------------------------------------------------------
     def reset(self, object_poses: dict[str, tuple[np.ndarray, float]] | None = None, settle_s: float = 0.3) -> None:
@@ -118,7 +81,7 @@ class Simulation:
         adr = self._obj_qadr[name]
         z = self._objects[name].half_height + 0.0005 if len(pos) == 2 else pos[2]
         self.data.qpos[adr:adr + 3] = [pos[0], pos[1], z]
-        self.data.qpos[adr + 3:adr + 7] = yaw_quat(yaw)
+        self.data.qpos[adr + 3:adr + 7] = yaw_to_quat(yaw)
 
     def object_pos(self, name: str) -> np.ndarray:
         return self.data.body(name).xpos.copy()
@@ -127,8 +90,7 @@ class Simulation:
         return self.data.body(name).xquat.copy()
 
     def object_yaw(self, name: str) -> float:
-        w, x, y, z = self.object_quat(name)
-        return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+        return quat_to_yaw(self.object_quat(name))
 
     def object_upright(self, name: str) -> float:
         """Cosine between the object's z axis and the world's (1 = upright)."""
@@ -185,8 +147,8 @@ class Simulation:
     def render(self, camera: str) -> np.ndarray:
         if self._renderer is None:
             raise RuntimeError("this Simulation was built with render=False (state-only mode); no images")
-        if camera not in CAMERA_NAMES:
-            raise KeyError(f"unknown camera {camera!r}; expected one of {CAMERA_NAMES}")
+        if camera not in CAMERA_KEYS:
+            raise KeyError(f"unknown camera {camera!r}; expected one of {CAMERA_KEYS}")
         self._renderer.update_scene(self.data, camera=camera)
         return self._renderer.render()
 

@@ -7,6 +7,7 @@ import threading
 import numpy as np
 
 from diffusion_framework.common.clock import Clock, WallClock
+from diffusion_framework.data.contract import GLOBAL_CAMERA, WRIST_CAMERA
 from diffusion_framework.env.cameras.base import Camera, Frame, crop_to_aspect_and_resize
 from diffusion_framework.env.cameras.opencv_camera import CameraError
 
@@ -63,8 +64,8 @@ class RealSenseCamera(Camera):
         if self.serial is None and len(serials) > 1:
             raise CameraError(
                 f"RealSenseCamera: {len(serials)} RealSense devices connected ({', '.join(serials)}) and no serial "
-                "given; set env.cameras.serials.camera_0 and env.cameras.serials.camera_1 so the wrist and the "
-                "global camera are never swapped")
+                f"given; set env.cameras.serials.{GLOBAL_CAMERA} and env.cameras.serials.{WRIST_CAMERA} so the wrist "
+                "and the global camera are never swapped")
         if self.serial is not None and self.serial not in serials:
             raise CameraError(f"RealSenseCamera: no device with serial {self.serial!r}; connected: {serials}")
         return serials[0] if self.serial is None else self.serial

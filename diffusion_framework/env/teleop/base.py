@@ -12,8 +12,8 @@ from enum import Enum
 
 import numpy as np
 
+from diffusion_framework.common.rotation import matrix_to_rotvec, rotvec_to_matrix
 from diffusion_framework.data.contract import POSITION, ROTATION
-from diffusion_framework.env.pose_math import matrix_to_rotvec, rotvec_to_matrix
 from diffusion_framework.env.robots.base import RobotState
 
 

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from diffusion_framework.common.rotation import matrix_to_rotvec, rotvec_to_matrix
 from diffusion_framework.data.contract import ROTATION
-from diffusion_framework.env.pose_math import matrix_to_rotvec, rotvec_to_matrix
 from diffusion_framework.env.robots.base import GripperPWM, RobotState
 from diffusion_framework.env.teleop.base import Teleop, TeleopCommand, TeleopEvent
 

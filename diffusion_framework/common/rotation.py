@@ -1,9 +1,11 @@
-"""Rotation vectors <-> continuous 6-D rotations (first two columns of the rotation matrix).
+"""All rotation math: rotation vectors, matrices, quaternions and continuous 6-D rotations.
 
-A rotation vector (axis * angle) is discontinuous at angle pi and awkward to regress;
-the 6-D form (Zhou et al., 2019) is continuous. Conversions accept numpy arrays or torch
-tensors of any leading shape and return the same kind. numpy inputs are computed in
-float64 and returned in their own dtype; torch inputs stay in their dtype and device.
+A rotation vector is axis * angle (radians); a quaternion is (w, x, y, z); the 6-D form
+(Zhou et al., 2019) is the first two columns of the rotation matrix, continuous where a
+rotation vector jumps (angle pi) and so easier to regress. The conversions accept numpy
+arrays or torch tensors of any leading shape and return the same kind. numpy inputs are
+computed in float64 and returned in their own dtype; torch inputs stay in their dtype and
+device.
 
 rot6d -> rotvec goes through Gram-Schmidt (any 6-D vector maps to a valid rotation) and a
 quaternion (Shepperd's method), which stays accurate near 0 and near pi. The rotation
@@ -16,6 +18,8 @@ from typing import TypeVar
 
 import numpy as np
 import torch
+
+from diffusion_framework.data.contract import POSITION, ROTATION
 
 Array = TypeVar("Array", np.ndarray, torch.Tensor)
 _SMALL = 1e-4  # below this angle (rad) Taylor series replace sin(x)/x and friends
@@ -65,7 +69,10 @@ def _matrix_to_quaternion(m: torch.Tensor) -> torch.Tensor:
         torch.stack([d(1, 0) - d(0, 1), d(0, 2) + d(2, 0), d(2, 1) + d(1, 2), sq[..., 3]], -1),
     ], -2)  # row i = 4*q_i * q
     best = sq.argmax(-1)
-    q = torch.gather(candidates, -2, best[..., None, None].expand(*best.shape, 1, 4)).squeeze(-2)
+    return _unit_w_positive(torch.gather(candidates, -2, best[..., None, None].expand(*best.shape, 1, 4)).squeeze(-2))
+
+
+def _unit_w_positive(q: torch.Tensor) -> torch.Tensor:
     q = q / q.norm(dim=-1, keepdim=True)
     return torch.where(q[..., :1] < 0, -q, q)
 
@@ -123,11 +130,71 @@ def pose_to_pose9d(pose: Array) -> Array:
     """(..., 6) x y z ox oy oz -> (..., 9) x y z + 6-D rotation."""
     t, was_np, dtype = _as_torch(pose)
     _check_last(t, 6, "pose")
-    return _back(torch.cat([t[..., :3], rotvec_to_rot6d(t[..., 3:])], -1), was_np, dtype)
+    return _back(torch.cat([t[..., POSITION], rotvec_to_rot6d(t[..., ROTATION])], -1), was_np, dtype)
 
 
 def pose9d_to_pose(pose9d: Array) -> Array:
     """(..., 9) x y z + 6-D rotation -> (..., 6) x y z ox oy oz."""
     t, was_np, dtype = _as_torch(pose9d)
     _check_last(t, 9, "pose9d")
-    return _back(torch.cat([t[..., :3], rot6d_to_rotvec(t[..., 3:])], -1), was_np, dtype)
+    return _back(torch.cat([t[..., POSITION], rot6d_to_rotvec(t[..., POSITION.stop:])], -1), was_np, dtype)
+
+
+def quat_to_rotvec(quat: Array) -> Array:
+    """(..., 4) quaternions (w x y z, any norm or sign) -> (..., 3) rotation vectors, angle in [0, pi]."""
+    t, was_np, dtype = _as_torch(quat)
+    _check_last(t, 4, "quat")
+    return _back(_quaternion_to_rotvec(_unit_w_positive(t)), was_np, dtype)
+
+
+def rotvec_to_quat(rotvec: np.ndarray) -> np.ndarray:
+    """(3,) rotation vector -> unit quaternion (w x y z), by MuJoCo's mju_axisAngle2Quat (the sim's numerics)."""
+    import mujoco  # here, not at the top: sim/simulation.py must import triton before mujoco (see there)
+
+    rotvec = np.asarray(rotvec, float)
+    angle = float(np.linalg.norm(rotvec))
+    quat = np.array([1.0, 0.0, 0.0, 0.0])
+    if angle > 1e-12:
+        mujoco.mju_axisAngle2Quat(quat, rotvec / angle, angle)
+    return quat
+
+
+def yaw_to_quat(yaw: float) -> np.ndarray:
+    """A rotation of `yaw` radians about z as a quaternion (w x y z)."""
+    return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+
+
+def quat_to_yaw(quat: np.ndarray) -> float:
+    """The z-y-x Euler yaw (radians) of a quaternion (w x y z)."""
+    w, x, y, z = quat
+    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+
+
+def slerp(q0: np.ndarray, q1: np.ndarray, s: float) -> np.ndarray:
+    """The unit quaternion a fraction `s` of the way from `q0` to `q1` along the shorter arc."""
+    if np.dot(q0, q1) < 0:
+        q1 = -q1
+    dot = float(np.clip(np.dot(q0, q1), -1.0, 1.0))
+    if dot > 0.9995:
+        q = q0 + s * (q1 - q0)
+    else:
+        theta = np.arccos(dot)
+        q = (np.sin((1 - s) * theta) * q0 + np.sin(s * theta) * q1) / np.sin(theta)
+    return q / np.linalg.norm(q)
+
+
+def limit_rotation_step(reference_rotvec, target_rotvec, max_angle: float) -> np.ndarray:
+    """The rotation at most `max_angle` radians from `reference` along the way to `target` (float64)."""
+    reference, target = np.asarray(reference_rotvec, float), np.asarray(target_rotvec, float)
+    r_ref = rotvec_to_matrix(reference)
+    delta = matrix_to_rotvec(rotvec_to_matrix(target) @ r_ref.T)
+    angle = np.linalg.norm(delta)
+    if angle <= max_angle:
+        return target
+    return matrix_to_rotvec(rotvec_to_matrix(delta * (max_angle / angle)) @ r_ref)
+
+
+def rotation_distance(a, b) -> float:
+    """Angle in radians between two rotations given as rotation vectors."""
+    ma, mb = rotvec_to_matrix(np.asarray(a, float)), rotvec_to_matrix(np.asarray(b, float))
+    return float(np.linalg.norm(matrix_to_rotvec(ma @ mb.T)))
