@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 from hydra.utils import instantiate
 
-from diffusion_framework.env.pose_math import rotation_distance
+from diffusion_framework.common.rotation import rotation_distance
 from diffusion_framework.env.robots.base import GripperPWM, RobotState
 from diffusion_framework.env.teleop.base import ClutchedPoseMapper, TeleopEvent
 from diffusion_framework.env.teleop.keyboard import KeyboardState, KeyboardTeleopConfig, keys_to_command
