@@ -1,4 +1,6 @@
 """RobotEnv: timestamped execution, drops, NaN rejection, stop on error, obs alignment, recording."""
+import os
+
 import numpy as np
 import pytest
 
@@ -6,6 +8,7 @@ from diffusion_framework.common.clock import SimClock
 from diffusion_framework.data.replay_buffer import ReplayBuffer
 from diffusion_framework.env import make_env
 from diffusion_framework.env.cameras.base import Camera, Frame
+from diffusion_framework.env.recorder import TickSink
 from diffusion_framework.env.safety import SafetyLimits, UnsafeActionError
 from helpers_env import ManualTime, compose_collect, make_fake_env, ramp
 
@@ -159,7 +162,7 @@ def test_camera_setup_override_moves_the_global_camera_and_is_recorded():
         with make_env(cfg.env, cfg.task) as env:
             obs = env.reset(case=0, seed=0)
             env.start_episode({"operator": "t"})
-            assert env._recorder.meta["camera_setup"] == cfg.env.cameras.setup
+            assert env._recording.meta["camera_setup"] == cfg.env.cameras.setup
             images[setup] = obs
     assert np.abs(images["sim"]["camera_0"].astype(int) - images["sim_side"]["camera_0"]).mean() > 5
     np.testing.assert_array_equal(images["sim"]["camera_1"], images["sim_side"]["camera_1"])  # wrist unchanged
@@ -237,3 +240,60 @@ def test_a_stalled_camera_repeats_its_frame_but_the_episode_still_saves():
     ep = rb.get_episode(0)
     assert len(ep["timestamp"]) == 5 and np.all(np.diff(ep["timestamp"]) > 0)
     assert env.stats.repeated_frames >= 4
+
+
+class SpySink(TickSink):
+    """Keeps what it is given: the ticks (with their replace flag) and how it was closed."""
+
+    def __init__(self):
+        self.ticks, self.closed = [], []
+
+    def add(self, tick, replaces_last):
+        self.ticks.append((tick, replaces_last))
+
+    def close(self, meta):
+        self.closed.append(meta)
+        return len(self.ticks)
+
+
+def test_each_tick_goes_once_to_every_sink_and_a_discard_reaches_them_all():
+    rb = ReplayBuffer.in_memory()
+    env, _, _ = make_fake_env(cameras=lambda t: {"camera_0": LaggingCamera(t, 0.0)}, replay_buffer=rb)
+    env.reset(case=0)
+    spy = SpySink()
+    env.start_episode({"operator": "alice"}, sinks=[spy])
+    env.exec_actions(*ramp(env, 3))
+    env.send_target(env.hold_action())  # one more tick, then the same instant again: it replaces that one
+    env.send_target(env.hold_action())
+    assert env.end_episode(save=True) == 0
+    kept = [tick for tick, replaces in spy.ticks if not replaces]
+    assert [replaces for _, replaces in spy.ticks].count(True) <= 1 and spy.closed[0]["operator"] == "alice"
+    ep = rb.get_episode(0)
+    np.testing.assert_array_equal(ep["timestamp"], [t.timestamp for t in kept])
+    np.testing.assert_array_equal(ep["camera_0"], np.stack([t.frames["camera_0"].rgb for t in kept]))
+    again = SpySink()
+    env.start_episode({"operator": "alice"}, sinks=[again])
+    env.exec_actions(*ramp(env, 2))
+    assert env.end_episode(save=False) is None and again.closed == [None] and rb.n_episodes == 1
+
+
+def test_camera_videos_stream_each_kept_tick_and_leave_nothing_when_discarded(tmp_path):
+    import av
+
+    from diffusion_framework.env.recorder import Tick
+    from diffusion_framework.eval.recording import CameraVideos
+
+    def tick(k):
+        return Tick(0.1 * k, None, {"camera_0": Frame(0.1 * k, np.full((6, 8, 3), 20 * k, np.uint8))}, np.zeros(7))
+
+    videos = CameraVideos(str(tmp_path / "kept"), fps=10.0)
+    for k in range(5):
+        videos.add(tick(k), replaces_last=False)
+    videos.add(tick(4), replaces_last=True)
+    assert videos.close({"success": True}) == {"camera_0": "camera_0.mp4"} == videos.written
+    with av.open(str(tmp_path / "kept" / "camera_0.mp4")) as f:
+        means = [frame.to_ndarray(format="rgb24").mean() for frame in f.decode(video=0)]
+    assert len(means) == 5 and np.all(np.diff(means) > 10)  # one frame per kept tick, in order
+    dropped = CameraVideos(str(tmp_path / "dropped"), fps=10.0)
+    dropped.add(tick(0), replaces_last=False)
+    assert dropped.close(None) == {} and os.listdir(tmp_path / "dropped") == []

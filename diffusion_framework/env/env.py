@@ -5,6 +5,7 @@ import logging
 import threading
 import time
 from collections import deque
+from collections.abc import Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 
@@ -16,7 +17,7 @@ from diffusion_framework.env.action_queue import ActionCounts, schedule_actions
 from diffusion_framework.env.cameras.base import Camera, Frame
 from diffusion_framework.env.config import EnvSettings
 from diffusion_framework.env.homing import homing_path
-from diffusion_framework.env.recorder import EpisodeRecorder
+from diffusion_framework.env.recorder import EpisodeWriter, Tick, TickSink
 from diffusion_framework.env.robots.base import Robot, RobotState
 from diffusion_framework.env.safety import UnsafeActionError, clamp_pwm, clamp_target
 from diffusion_framework.env.scene import OperatorScene, Scene
@@ -62,6 +63,31 @@ class Submitted:
     counts: ActionCounts  # this chunk's drops; superseded: the older chunk's unsent actions it replaced
 
 
+@dataclass
+class _Recording:
+    """The episode being recorded: its metadata, its sinks, how many ticks they got."""
+
+    meta: dict
+    sinks: list[TickSink]
+    ticks: int = 0
+    last_time: float = float("-inf")
+
+    def close(self, end_meta: dict | None) -> list:
+        """Close every sink: kept (with the episode's metadata and `end_meta`), or discarded (None). The
+        first error is raised once all are closed."""
+        meta = None if end_meta is None else {**self.meta, **end_meta}
+        results, errors = [], []
+        for sink in self.sinks:
+            try:
+                results.append(sink.close(meta))
+            except Exception as exc:  # noqa: BLE001 - the other sinks still close
+                results.append(None)
+                errors.append(exc)
+        if errors:
+            raise errors[0]
+        return results
+
+
 @dataclass(frozen=True)
 class _Queued:
     send_at: float  # when it is handed to the robot
@@ -100,7 +126,7 @@ class RobotEnv:
         self._owns_buffer = False
         self._states: deque[RobotState] = deque(maxlen=history_len)
         self._frames: dict[str, deque[Frame]] = {k: deque(maxlen=history_len) for k in self.cameras}
-        self._recorder = EpisodeRecorder()
+        self._recording: _Recording | None = None
         self._last_target: np.ndarray | None = None  # the last target recorded ...
         self._last_sent: np.ndarray | None = None  # ... and sent (they differ only under noise injection)
         self._last_pwm: float | None = None
@@ -218,8 +244,9 @@ class RobotEnv:
     # ---- episodes ----------------------------------------------------------------------------
     def reset(self, case: int | None = None, seed: int | None = None) -> dict[str, np.ndarray]:
         """Put the scene in `case` (simulation) and start fresh histories; returns the first obs."""
-        if self._recorder.active:
-            self._recorder.discard()
+        if self._recording is not None:
+            self._recording, recording = None, self._recording
+            recording.close(None)
         self.case = case
         self.scene.reset(case, seed if seed is not None else self.seed * 100_003 + self._episodes_reset)
         self._episodes_reset += 1
@@ -261,42 +288,46 @@ class RobotEnv:
                                    f"{list(cfg.pose)} after {cfg.timeout_s} s")
             self.run_until(self.clock.now() + self.control_period)
 
-    def start_episode(self, meta: dict | None = None) -> None:
-        """Start recording. `meta` adds to/overrides operator, case, camera_setup, task, fps, start_time."""
+    def start_episode(self, meta: dict | None = None, sinks: Sequence[TickSink] = ()) -> None:
+        """Start recording: every tick goes to the replay buffer's episode writer (if the env has a buffer)
+        and to `sinks`. `meta` adds to/overrides operator, case, camera_setup, task, fps, start_time."""
         base = {"task": self.task.name if self.task else "", "case": int(self.case if self.case is not None else -1),
                 "camera_setup": self.camera_setup, "fps": 1.0 / self.control_period, "start_time": time.time(),
                 "operator": "unknown"}
+        meta = {**base, **(meta or {})}
+        writer = [EpisodeWriter(self._replay_buffer)] if self._replay_buffer is not None else []
         with self._lock:  # the control thread records each action it sends
-            self._recorder.start({**base, **(meta or {})})
+            self._recording = _Recording(meta, [*writer, *sinks])
             self.stats = EpisodeStats(clock_start=self.clock.now(), wall_start=time.time())
 
     @property
     def recording(self) -> bool:
-        return self._recorder.active
+        return self._recording is not None
 
     @property
     def episode_length(self) -> int:
-        return len(self._recorder)
+        return self._recording.ticks if self._recording is not None else 0
 
     def end_episode(self, save: bool, success: bool | None = None, extra_meta: dict | None = None) -> int | None:
-        """Stop recording; with `save`, append the episode to the replay buffer and return its index.
+        """Stop recording and close the sinks; with `save` they keep the episode, and its index in the
+        replay buffer is returned (None without a buffer, or when discarded or empty).
 
         `success` defaults to the scene's success predicate (simulation) or False.
         """
-        if not self._recorder.active:
+        if self._recording is None:
             raise RuntimeError("RobotEnv.end_episode without start_episode")
         self.cancel_actions()
+        with self._lock:
+            recording, self._recording = self._recording, None
         stats_meta = self.stats.as_meta(self.clock.now())
-        log.debug("episode end (save=%s, %d steps): %s", save, len(self._recorder), stats_meta)
-        if not save or len(self._recorder) == 0:
-            self._recorder.discard()
+        log.debug("episode end (save=%s, %d steps): %s", save, recording.ticks, stats_meta)
+        if not save or recording.ticks == 0:
+            recording.close(None)
             return None
         if success is None:
             success = bool(self.is_success())  # None (nobody knows) is saved as False
-        meta = {"success": bool(success), **stats_meta, **(extra_meta or {})}
-        if self._replay_buffer is None:
-            raise RuntimeError("RobotEnv: no replay buffer configured (make_env(..., replay_buffer_path=...))")
-        return self._recorder.save(self._replay_buffer, meta)
+        results = recording.close({"success": bool(success), **stats_meta, **(extra_meta or {})})
+        return results[0] if self._replay_buffer is not None else None
 
     def is_success(self) -> bool | None:
         return self.scene.is_success()
@@ -425,10 +456,20 @@ class RobotEnv:
         sent = clamp_target(executed, self._last_sent, self.safety)  # the limits hold for what the robot gets
         self.robot.command(sent, pwm, at_time)
         self._last_target, self._last_sent, self._last_pwm = target, sent, pwm
-        if self._recorder.active:  # the row: the command sent now, with what get_obs()[-1] shows now
-            state, frames = self._aligned(self._reference_times(1)[-1])
-            self._recorder.add(self.clock.now(), state, frames, np.concatenate([target, [pwm]]))
+        if self._recording is not None:  # the tick: the command sent now, with what get_obs()[-1] shows now
+            self._record(np.concatenate([target, [pwm]]))
         self.stats.ticks += 1
+
+    def _record(self, action: np.ndarray) -> None:
+        state, frames = self._aligned(self._reference_times(1)[-1])
+        tick = Tick(float(self.clock.now()), state, frames, np.asarray(action, np.float32))
+        recording = self._recording
+        replaces_last = tick.timestamp <= recording.last_time
+        for sink in recording.sinks:
+            sink.add(tick, replaces_last)
+        if not replaces_last:
+            recording.ticks += 1
+            recording.last_time = tick.timestamp
 
     def hold_action(self) -> np.ndarray:
         """The (7,) action that keeps the arm where it was last sent (used while a clutch is engaged)."""

@@ -1,15 +1,16 @@
-"""Record one evaluation trial: an mp4 per camera, the actions sent, and the env's counts."""
+"""Record one evaluation trial: an mp4 per camera (a tick sink), the action chunks sent and the env's counts."""
 from __future__ import annotations
 
 import json
 import os
 from fractions import Fraction
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping
 
 import numpy as np
 
 from diffusion_framework.data.contract import ACTION_DIM
 from diffusion_framework.env.action_queue import COUNT_KEYS
+from diffusion_framework.env.recorder import Tick, TickSink
 
 
 def _pyav_h264_available() -> bool:
@@ -20,50 +21,105 @@ def _pyav_h264_available() -> bool:
     return "libx264" in av.codecs_available
 
 
-def write_mp4(path: str, frames: Sequence[np.ndarray], fps: float) -> str:
-    """Encode RGB uint8 frames (H, W, 3) as H.264 with PyAV, else MPEG-4 part 2 with OpenCV.
+class Mp4Writer:
+    """RGB uint8 frames (H, W, 3) streamed into an mp4 as they come: H.264 with PyAV, else MPEG-4 part 2
+    with OpenCV. The file appears at `path` only when `close` finishes it; `abort` leaves nothing."""
 
-    Returns the codec used.
-    """
-    if not frames:
-        raise ValueError(f"write_mp4({path}): no frames to write")
-    h, w = frames[0].shape[:2]
-    tmp = path + ".part.mp4"
-    if _pyav_h264_available():
-        import av
+    def __init__(self, path: str, fps: float):
+        self.path, self.fps = path, float(fps)
+        self.tmp = path + ".part.mp4"
+        self.codec = "h264" if _pyav_h264_available() else "mp4v"
+        self._out = None  # opened on the first frame, whose size it takes
+        self.n_frames = 0
 
-        # yuv420p needs even sides: pad the last row/column if needed.
-        pad_h, pad_w = h % 2, w % 2
-        with av.open(tmp, "w") as container:
-            stream = container.add_stream("libx264", rate=Fraction(fps).limit_denominator(1000))
-            stream.width, stream.height, stream.pix_fmt = w + pad_w, h + pad_h, "yuv420p"
+    def _open(self, h: int, w: int):
+        if self.codec == "h264":
+            import av
+
+            container = av.open(self.tmp, "w")
+            stream = container.add_stream("libx264", rate=Fraction(self.fps).limit_denominator(1000))
+            stream.width, stream.height, stream.pix_fmt = w + w % 2, h + h % 2, "yuv420p"  # yuv420p: even sides
             stream.options = {"crf": "20", "preset": "veryfast"}
-            for rgb in frames:
-                rgb = np.pad(rgb, ((0, pad_h), (0, pad_w), (0, 0)), mode="edge") if pad_h or pad_w else rgb
-                frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24")
-                container.mux(stream.encode(frame))
-            container.mux(stream.encode(None))
-        codec = "h264"
-    else:
+            return container, stream
         import cv2
 
-        writer = cv2.VideoWriter(tmp, cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (w, h))
+        writer = cv2.VideoWriter(self.tmp, cv2.VideoWriter_fourcc(*"mp4v"), self.fps, (w, h))
         if not writer.isOpened():
-            raise OSError(f"write_mp4({path}): OpenCV could not open an mp4v writer")
-        for rgb in frames:
-            writer.write(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-        writer.release()
-        codec = "mp4v"
-    os.replace(tmp, path)
-    return codec
+            raise OSError(f"Mp4Writer({self.path}): OpenCV could not open an mp4v writer")
+        return writer, None
+
+    def append(self, rgb: np.ndarray) -> None:
+        h, w = rgb.shape[:2]
+        if self._out is None:
+            self._out = self._open(h, w)
+        out, stream = self._out
+        if stream is None:
+            import cv2
+
+            out.write(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+        else:
+            import av
+
+            rgb = np.pad(rgb, ((0, h % 2), (0, w % 2), (0, 0)), mode="edge") if h % 2 or w % 2 else rgb
+            out.mux(stream.encode(av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24")))
+        self.n_frames += 1
+
+    def _release(self) -> None:
+        out, stream = self._out
+        if stream is None:
+            out.release()
+        else:
+            out.mux(stream.encode(None))
+            out.close()
+
+    def close(self) -> str:
+        """Finish the file; returns the codec used."""
+        if self._out is None:
+            raise ValueError(f"Mp4Writer({self.path}): no frames to write")
+        self._release()
+        os.replace(self.tmp, self.path)
+        return self.codec
+
+    def abort(self) -> None:
+        if self._out is not None:
+            self._release()
+        if os.path.exists(self.tmp):
+            os.remove(self.tmp)
+
+
+class CameraVideos(TickSink):
+    """An episode's sink for evaluation: `<camera>.mp4` per camera in `record_dir`, at the control rate,
+    encoded tick by tick (a tick that replaces the last shows the same frames, so it adds none)."""
+
+    def __init__(self, record_dir: str, fps: float):
+        self.record_dir, self.fps = record_dir, float(fps)
+        self._writers: dict[str, Mp4Writer] = {}
+        self.written: dict[str, str] = {}  # {camera: file name} once the kept episode is closed
+
+    def add(self, tick: Tick, replaces_last: bool) -> None:
+        if replaces_last:
+            return
+        for name, frame in tick.frames.items():
+            if name not in self._writers:
+                os.makedirs(self.record_dir, exist_ok=True)
+                self._writers[name] = Mp4Writer(os.path.join(self.record_dir, f"{name}.mp4"), self.fps)
+            self._writers[name].append(frame.rgb)
+
+    def close(self, meta: dict | None) -> dict[str, str]:
+        """{camera: file name} of the videos written (none when the episode is discarded)."""
+        writers, self._writers = self._writers, {}
+        if meta is None:
+            for writer in writers.values():
+                writer.abort()
+            return {}
+        for writer in writers.values():
+            writer.close()
+        self.written = {name: os.path.basename(w.path) for name, w in sorted(writers.items())}
+        return self.written
 
 
 class TrialRecorder:
-    """Collects a trial's predicted action chunks and counts; writes them with the episode's videos.
-
-    The frames come from the env's own episode recording (every control tick, saved as one
-    episode of the eval dir's rollout replay buffer), so the videos run at the control rate.
-    """
+    """A trial's action log: each predicted chunk, its due times and what the env did with it."""
 
     def __init__(self, record_dir: str) -> None:
         self.record_dir = record_dir
@@ -77,15 +133,9 @@ class TrialRecorder:
                            "actions": np.asarray(actions, np.float32), "queued": queued,
                            "counts": [int(v) for v in submitted.counts.as_dict().values()]})
 
-    def write(self, summary: Mapping[str, Any], episode: Mapping[str, np.ndarray] | None = None,
-              fps: float = 10.0) -> dict[str, Any]:
-        """Write ``camera_k.mp4`` (from ``episode``), ``actions.npz`` and ``trial.json``; returns the summary."""
+    def write(self, summary: Mapping[str, Any], videos: Mapping[str, str], fps: float) -> dict[str, Any]:
+        """Write ``actions.npz`` and ``trial.json`` (naming the trial's ``videos``); returns the summary."""
         os.makedirs(self.record_dir, exist_ok=True)
-        videos = {}
-        for name in sorted(k for k in (episode or {}) if k.startswith("camera_")):
-            if len(episode[name]):
-                write_mp4(os.path.join(self.record_dir, f"{name}.mp4"), list(episode[name]), fps)
-                videos[name] = f"{name}.mp4"
         n = len(self.steps)
         horizon = max((len(s["actions"]) for s in self.steps), default=0)
         actions = np.full((n, horizon, ACTION_DIM), np.nan, np.float32)
@@ -100,7 +150,7 @@ class TrialRecorder:
                  action_time=times, action=actions, queued=queued,
                  counts=np.array([s["counts"] for s in self.steps], np.int64).reshape(n, len(COUNT_KEYS)),
                  count_keys=np.array(COUNT_KEYS))
-        full = {**dict(summary), "videos": videos, "video_fps": float(fps)}
+        full = {**dict(summary), "videos": dict(videos), "video_fps": float(fps)}
         with open(os.path.join(self.record_dir, "trial.json"), "w") as f:
             json.dump(full, f, indent=2)
         return full

@@ -24,8 +24,7 @@ import numpy as np
 import torch
 
 from diffusion_framework.data.obs import raw_obs_to_policy_obs
-from diffusion_framework.data.replay_buffer import ReplayBuffer
-from diffusion_framework.eval.recording import TrialRecorder
+from diffusion_framework.eval.recording import CameraVideos, TrialRecorder
 from diffusion_framework.eval.sweep import RolloutResult
 
 
@@ -35,7 +34,8 @@ class RolloutConfig:
 
     ``episodes_path``: the replay buffer the env was built to save episodes into
     (``make_env(..., replay_buffer_path=...)``); each trial is saved there as one episode at
-    the control rate and its camera videos are made from it. None: no episode, no video.
+    the control rate, and (with a record dir) its camera videos are encoded tick by tick beside
+    it. None: no episode, no video.
     ``actions_per_inference``: observe again once this many of a chunk's actions are due (the
     rest keep running while the policy thinks, until the next chunk replaces them); None: the
     whole chunk. ``inference_s`` (simulation only): simulated seconds each inference takes, during
@@ -123,11 +123,12 @@ def run_rollout(env, policy, shape_meta: Mapping[str, Any], case: int, cfg: Roll
     """Run one trial of ``policy`` on ``env`` from ``case``; record it into ``record_dir``."""
     generator = torch.Generator(device=policy.device).manual_seed(int(seed))
     recorder = TrialRecorder(record_dir) if record_dir else None
+    dt = float(env.control_period)
+    videos = CameraVideos(record_dir, fps=1.0 / dt) if record_dir and cfg.episodes_path else None
     env.reset(case, seed=int(seed))
     if cfg.episodes_path:
-        env.start_episode({"case": int(case), **dict(episode_meta or {})})
+        env.start_episode({"case": int(case), **dict(episode_meta or {})}, sinks=[videos] if videos else [])
     t_start = env.clock.now()
-    dt = float(env.control_period)
     inference_s: list[float] = []
     end = "time_limit"
     while True:
@@ -159,14 +160,9 @@ def run_rollout(env, policy, shape_meta: Mapping[str, Any], case: int, cfg: Roll
                                "duration_s": float(env.clock.now() - t_start), **env.stats.counts.as_dict(),
                                "inference_ms_mean": 1e3 * float(np.mean(inference_s)) if inference_s else 0.0,
                                "inference_ms_max": 1e3 * float(np.max(inference_s)) if inference_s else 0.0}
-    episode = None
     if cfg.episodes_path:
-        index = env.end_episode(save=True, success=bool(success),
-                                extra_meta={"success_known": success is not None, "end": end})
-        summary["episode"] = index
-        if index is not None and recorder is not None:
-            with ReplayBuffer.open(cfg.episodes_path, mode="r") as rb:
-                episode = rb.get_episode(index, keys=[k for k in rb.keys() if k.startswith("camera_")])
+        summary["episode"] = env.end_episode(save=True, success=bool(success),
+                                             extra_meta={"success_known": success is not None, "end": end})
     if recorder is not None:
-        summary = recorder.write(summary, episode, fps=1.0 / dt)
+        summary = recorder.write(summary, videos.written if videos else {}, fps=1.0 / dt)
     return RolloutResult(success=success, summary=summary)
