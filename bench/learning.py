@@ -38,6 +38,7 @@ from diffusion_framework.eval.evaluate import eval_task  # noqa: E402
 from diffusion_framework.eval.rollout import RolloutConfig, run_rollout  # noqa: E402
 from diffusion_framework.eval.vpr import wilson_interval  # noqa: E402
 from diffusion_framework.policy.loading import load_policy  # noqa: E402
+from workspaces.base_workspace import compose_with_choices  # noqa: E402
 from workspaces.train_diffusion_workspace import TrainDiffusionWorkspace  # noqa: E402
 
 
@@ -49,10 +50,10 @@ def compose_config(name: str, overrides: list[str]):
 
 def train(overrides: list[str], buffer: str, seed: int, budgets: list[int], out_dir: str) -> dict[int, str]:
     """One run of max(budgets) steps; -> {budget: checkpoint path}."""
-    cfg = compose_config("train", [*overrides, f"training.dataset_paths=[{buffer}]", f"seed={seed}",
-                                   "logging.mode=disabled", f"training.max_steps={max(budgets)}",
-                                   f"training.checkpoint_steps=[{','.join(map(str, budgets))}]"])
-    ws = TrainDiffusionWorkspace(cfg, output_dir=out_dir)
+    cfg, choices = compose_with_choices(CONF_DIR, "train", [
+        *overrides, f"training.dataset_paths=[{buffer}]", f"seed={seed}", "logging.mode=disabled",
+        f"training.max_steps={max(budgets)}", f"training.checkpoint_steps=[{','.join(map(str, budgets))}]"])
+    ws = TrainDiffusionWorkspace(cfg, output_dir=out_dir, choices=choices)
     ws.run()
     return {b: ws.checkpoint_path(f"step{b}") for b in budgets}
 

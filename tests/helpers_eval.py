@@ -3,20 +3,18 @@ from __future__ import annotations
 
 import os
 
-from helpers_train import compose_train, make_buffer, tiny_overrides
+from helpers_train import make_buffer, tiny_overrides, train_workspace
 
 _RUNS: dict[str, str] = {}
 
 
 def make_tiny_run(root: str | os.PathLike, n_epochs: int = 2) -> str:
     """Train the tiny config for `n_epochs` (a checkpoint every epoch); returns the run dir."""
-    from workspaces.train_diffusion_workspace import TrainDiffusionWorkspace
-
     root = os.fspath(root)
     buffer = make_buffer(os.path.join(root, "synthetic.zarr"), n_episodes=4, length=16)
     overrides = tiny_overrides([buffer]) + [f"training.num_epochs={n_epochs}", "training.checkpoint_every=1"]
     run_dir = os.path.join(root, "run")
-    TrainDiffusionWorkspace(compose_train(overrides), output_dir=run_dir).run()
+    train_workspace(overrides, run_dir).run()
     return run_dir
 
 

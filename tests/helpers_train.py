@@ -4,10 +4,10 @@ from __future__ import annotations
 import os
 
 import numpy as np
-from hydra import compose, initialize_config_dir
 from omegaconf import DictConfig
 
 from diffusion_framework.data.replay_buffer import ReplayBuffer
+from workspaces.base_workspace import compose_with_choices
 
 REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CONF_DIR = os.path.join(REPO_ROOT, "conf")
@@ -78,5 +78,12 @@ def tiny_overrides(dataset_paths: list[str], encoder: str = "resnet18", denoiser
 
 def compose_train(overrides: list[str]) -> DictConfig:
     """conf/train.yaml composed with `overrides`, as `python train.py <overrides>` would."""
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        return compose(config_name="train", overrides=overrides)
+    return compose_with_choices(CONF_DIR, "train", overrides)[0]
+
+
+def train_workspace(overrides: list[str], output_dir: str | os.PathLike):
+    """The workspace `python train.py <overrides>` runs, writing into `output_dir`."""
+    from workspaces.train_diffusion_workspace import TrainDiffusionWorkspace
+
+    cfg, choices = compose_with_choices(CONF_DIR, "train", overrides)
+    return TrainDiffusionWorkspace(cfg, output_dir=os.fspath(output_dir), choices=choices)

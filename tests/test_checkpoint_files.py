@@ -29,8 +29,8 @@ def test_an_unreadable_checkpoint_names_the_file_and_what_is_wrong(good, tmp_pat
     bad.write_bytes(damage(open(good, "rb").read()))
     with pytest.raises(CheckpointError, match=f"checkpoint '{bad}' cannot be read: {expected}"):
         load_checkpoint(bad)
-    with pytest.raises(CheckpointError, match="bad.ckpt"):  # the evaluation's loader says the same
-        load_policy(str(bad))
+    with pytest.raises(CheckpointError, match="bad.ckpt"):  # the raw weights' loader says the same
+        load_policy(str(bad), use_ema=False)
 
 
 def test_missing_keys_and_files_are_named(tmp_path, good):

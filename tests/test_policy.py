@@ -8,7 +8,8 @@ from omegaconf import OmegaConf
 
 from diffusion_framework.common.checkpoint import save_checkpoint
 from diffusion_framework.policy.diffusion_policy import learning_to_pose_pwm, pose_pwm_to_learning
-from diffusion_framework.policy.loading import load_policy
+from diffusion_framework.common.manifest import policy_file_path
+from diffusion_framework.policy.loading import load_policy, write_policy_file
 from helpers_train import IMAGE_SIZE, compose_train, tiny_overrides
 
 B, TO, HORIZON, N_ACT = 2, 2, 8, 4
@@ -156,6 +157,7 @@ def test_normalizer_in_state_dict_and_load_policy(tmp_path):
     cfg_dict["policy"]["encoder"]["pretrained_path"] = "/nonexistent/imagenet.pth"  # moved machines
     path = tmp_path / "epoch=0001.ckpt"
     save_checkpoint(path, {"cfg": cfg_dict, "model": policy.state_dict(), "ema_model": ema.state_dict()})
+    write_policy_file(policy_file_path(path), ema, cfg_dict, weights="ema_model")
     loaded, loaded_cfg = load_policy(str(path))
     assert not loaded.training and loaded_cfg.horizon == HORIZON
     raw, _ = load_policy(str(path), use_ema=False)

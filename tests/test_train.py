@@ -9,7 +9,8 @@ import pytest
 import torch
 
 from diffusion_framework.policy.loading import load_policy
-from helpers_train import DENOISERS, ENCODERS, IMAGE_SIZE, REPO_ROOT, compose_train, make_buffer, tiny_overrides
+from helpers_train import (DENOISERS, ENCODERS, IMAGE_SIZE, REPO_ROOT, compose_train, make_buffer, tiny_overrides,
+                           train_workspace)
 from workspaces.train_diffusion_workspace import TrainDiffusionWorkspace
 
 SHARED = ["encoder.share_rgb_model=true"]  # halves the checkpoint size in the multi-epoch tests
@@ -22,7 +23,7 @@ def buffers(tmp_path_factory) -> list[str]:
 
 
 def run_workspace(overrides: list[str], output_dir) -> TrainDiffusionWorkspace:
-    ws = TrainDiffusionWorkspace(compose_train(overrides), output_dir=str(output_dir))
+    ws = train_workspace(overrides, output_dir)
     ws.run()
     return ws
 
@@ -35,10 +36,10 @@ def read_log(run_dir) -> list[dict]:
 @pytest.mark.parametrize("denoiser", DENOISERS)
 @pytest.mark.parametrize("encoder", ENCODERS)
 def test_every_pair_composes_and_takes_a_training_step(buffers, encoder, denoiser, tmp_path):
-    cfg = compose_train(tiny_overrides(buffers[:1], encoder, denoiser))
+    ws = train_workspace(tiny_overrides(buffers[:1], encoder, denoiser), tmp_path)
+    cfg = ws.cfg
     assert cfg.policy.encoder.backbone == encoder
     assert cfg.policy.denoiser._target_.endswith({"unet": "ConditionalUnet1D", "transformer": "TransformerDenoiser"}[denoiser])
-    ws = TrainDiffusionWorkspace(cfg, output_dir=str(tmp_path))
     ws.setup()
     first_conv = ws.model.encoder.backbones[0].body.stem[0].weight
     before = first_conv.detach().clone()
@@ -66,7 +67,7 @@ def test_resume_is_exact(buffers, tmp_path):
     straight = run_workspace(base, tmp_path / "straight")
     first = run_workspace([*base, "training.stop_after_epoch=2"], tmp_path / "resumed")
     assert first.epoch == 2 and sorted(os.listdir(tmp_path / "resumed" / "checkpoints")) == [
-        "epoch=0002.ckpt", "latest.ckpt"]
+        "epoch=0002.ckpt", "epoch=0002.safetensors", "latest.ckpt", "latest.safetensors"]
     resumed = run_workspace([*base, "training.resume=true"], tmp_path / "resumed")
     assert resumed.epoch == straight.epoch == 4 and resumed.global_step == straight.global_step
     a = torch.load(straight.checkpoint_path("latest"), weights_only=False)
@@ -124,7 +125,7 @@ def test_policy_learns_the_demonstrated_chunk(tmp_path):
                  "denoiser.down_dims=[32,64]", "policy.noise_scheduler.prediction_type=sample",
                  "dataset.val_ratio=0", "dataloader.batch_size=16", "optimizer.lr=1e-3",
                  "training.lr_warmup_steps=5", f"training.num_epochs={steps}"]
-    ws = TrainDiffusionWorkspace(compose_train(overrides), output_dir=str(tmp_path / "run"))
+    ws = train_workspace(overrides, tmp_path / "run")
     ws.setup()
     assert len(ws.train_loader) == 1  # one batch per epoch: every window, in a seeded order
     demo = torch.utils.data.default_collate([ws.train_set[i] for i in range(len(ws.train_set))])
@@ -160,7 +161,8 @@ def test_train_py_multi_task_end_to_end(tmp_path):
     runs = list((tmp_path / "outputs" / "train" / "pick_place+block_pick" / "resnet18-unet").iterdir())
     assert len(runs) == 1
     ckpts = runs[0] / "checkpoints"
-    assert sorted(os.listdir(ckpts)) == ["epoch=0002.ckpt", "epoch=0003.ckpt", "latest.ckpt"]
+    assert sorted(os.listdir(ckpts)) == ["epoch=0002.ckpt", "epoch=0002.safetensors", "epoch=0003.ckpt",
+                                         "epoch=0003.safetensors", "latest.ckpt", "latest.safetensors"]
     assert any((runs[0] / "wandb").iterdir())  # an offline wandb run, no login
     policy, cfg = load_policy(str(ckpts / "epoch=0003.ckpt"))
     assert list(cfg.training.dataset_paths) == ["data/pick_place.zarr", "data/block_pick.zarr"]
@@ -202,7 +204,8 @@ def test_train_py_multirun_sweep(buffers, tmp_path):
     assert result.returncode == 0, result.stderr[-3000:]
     for arch in ("resnet18-transformer", "resnet34-transformer"):
         ckpts = tmp_path / "sweep" / "pick_place" / arch / "checkpoints"
-        assert sorted(os.listdir(ckpts)) == ["epoch=0001.ckpt", "latest.ckpt"], arch
+        assert sorted(os.listdir(ckpts)) == ["epoch=0001.ckpt", "epoch=0001.safetensors", "latest.ckpt",
+                                             "latest.safetensors"], arch
 
 
 @pytest.mark.parametrize("override, message", [

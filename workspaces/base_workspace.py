@@ -7,9 +7,10 @@ from typing import Any
 
 import numpy as np
 import torch
+from hydra import compose, initialize_config_dir
 from hydra.core.hydra_config import HydraConfig
 from hydra.core.override_parser.overrides_parser import OverridesParser
-from omegaconf import DictConfig, ListConfig, OmegaConf
+from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
 
 from diffusion_framework.common.checkpoint import copy_checkpoint, load_checkpoint, save_checkpoint
 
@@ -31,6 +32,17 @@ def task_tag(overrides: list[str] | ListConfig | None, default: str) -> str:
 
 if not OmegaConf.has_resolver("df_task_tag"):
     OmegaConf.register_new_resolver("df_task_tag", task_tag)
+
+
+def compose_with_choices(config_dir: str, config_name: str,
+                         overrides: list[str]) -> tuple[DictConfig, dict[str, str | None]]:
+    """-> (the config `python <script> <overrides>` would get, its config group choices) outside Hydra's main."""
+    with initialize_config_dir(config_dir=config_dir, version_base="1.3"):
+        cfg = compose(config_name=config_name, overrides=overrides, return_hydra_config=True)
+    choices = OmegaConf.to_container(cfg.hydra.runtime.choices)
+    with open_dict(cfg):
+        del cfg["hydra"]
+    return cfg, choices
 
 
 def seed_everything(seed: int) -> None:
@@ -61,9 +73,11 @@ class BaseWorkspace:
     extend `extra_state` / `load_extra_state` for plain values.
     """
 
-    def __init__(self, cfg: DictConfig, output_dir: str | None = None):
+    def __init__(self, cfg: DictConfig, output_dir: str | None = None,
+                 choices: dict[str, str | None] | None = None):
         self.cfg = cfg
         self._output_dir = output_dir
+        self._choices = choices
         self.stateful: dict[str, Any] = {}
         self.epoch = 0
         self.global_step = 0
@@ -74,6 +88,13 @@ class BaseWorkspace:
         if self._output_dir is None:
             self._output_dir = HydraConfig.get().runtime.output_dir
         return self._output_dir
+
+    @property
+    def choices(self) -> dict[str, str | None]:
+        """The config group choices (`encoder: resnet18`, ...): as given, else the running Hydra app's."""
+        if self._choices is None:
+            self._choices = OmegaConf.to_container(HydraConfig.get().runtime.choices)
+        return self._choices
 
     def checkpoint_path(self, tag: str = "latest") -> str:
         """`checkpoints/latest.ckpt` or, for an epoch number, `checkpoints/epoch=0050.ckpt`."""
@@ -88,8 +109,11 @@ class BaseWorkspace:
         self.global_step = int(payload["global_step"])
         self.wandb_run_id = payload.get("wandb_run_id")
 
+    def resolved_config(self) -> dict[str, Any]:
+        return OmegaConf.to_container(self.cfg, resolve=True)
+
     def checkpoint_payload(self) -> dict[str, Any]:
-        payload = {"cfg": OmegaConf.to_container(self.cfg, resolve=True), "rng": get_rng_state()}
+        payload = {"cfg": self.resolved_config(), "rng": get_rng_state()}
         payload.update({name: obj.state_dict() for name, obj in self.stateful.items()})
         payload.update(self.extra_state())
         return payload

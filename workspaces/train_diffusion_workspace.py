@@ -4,6 +4,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+from dataclasses import asdict
 from typing import Any
 
 import hydra
@@ -16,12 +17,15 @@ from torch.profiler import record_function
 from torch.utils.data import DataLoader
 from tqdm.auto import tqdm
 
-from diffusion_framework.common.checkpoint import load_checkpoint
+from diffusion_framework.common.checkpoint import copy_checkpoint, load_checkpoint
 from diffusion_framework.common.logging import RunLogger
+from diffusion_framework.common.manifest import (RunManifest, architecture_label, manifest_path, policy_file_path,
+                                                 read_manifest, write_manifest)
 from diffusion_framework.data.contract import POSITION, PWM
 from diffusion_framework.data.dataset import EpisodeDataset
 from diffusion_framework.model.ema import EMA
 from diffusion_framework.policy.diffusion_policy import DiffusionPolicy
+from diffusion_framework.policy.loading import write_policy_file
 from workspaces.base_workspace import BaseWorkspace, seed_everything, task_names_from_overrides
 
 log = logging.getLogger(__name__)
@@ -45,11 +49,16 @@ def run_name(output_dir: str) -> str:
     return os.path.basename(os.path.normpath(output_dir)) if rel.startswith("..") else rel
 
 
+def command_line_tasks() -> list[str] | None:
+    """The tasks of a `task=[a,b]` command line under Hydra, else None."""
+    return task_names_from_overrides(HydraConfig.get().overrides.task) if HydraConfig.initialized() else None
+
+
 def dataset_paths(cfg: DictConfig) -> list[str]:
     """Replay buffers to train on: training.dataset_paths, else each task of `task=[a,b]`, else the task's."""
     if cfg.training.dataset_paths:
         return [str(p) for p in cfg.training.dataset_paths]
-    names = task_names_from_overrides(HydraConfig.get().overrides.task) if HydraConfig.initialized() else None
+    names = command_line_tasks()
     if not names:
         return [str(cfg.task.dataset_path)]
     main = [s for s in HydraConfig.get().runtime.config_sources if s.provider == "main"][0]
@@ -95,9 +104,10 @@ def check_budget(cfg: DictConfig) -> None:
 class TrainDiffusionWorkspace(BaseWorkspace):
     """`run()` trains `cfg.policy` on the task's replay buffer(s) and writes checkpoints."""
 
-    def __init__(self, cfg: DictConfig, output_dir: str | None = None):
+    def __init__(self, cfg: DictConfig, output_dir: str | None = None,
+                 choices: dict[str, str | None] | None = None):
         check_budget(cfg)
-        super().__init__(cfg, output_dir)
+        super().__init__(cfg, output_dir, choices)
         seed_everything(cfg.seed)
         self.device = resolve_device(cfg.training.device)
         self.model: DiffusionPolicy = hydra.utils.instantiate(cfg.policy).to(self.device)
@@ -227,7 +237,7 @@ class TrainDiffusionWorkspace(BaseWorkspace):
         return {"val_loss": float(np.mean(losses)), **{k: float(np.mean(v)) for k, v in errors.items()}}
 
     def setup(self) -> None:
-        """Data, LR schedule, and the starting state: resumed, initialised from a run, or fresh."""
+        """Data, LR schedule, the starting state (resumed, initialised from a run, or fresh), manifest.json."""
         cfg = self.cfg
         self.train_set, self.val_set = self._datasets()
         self.train_loader, self.val_loader = self._loaders(self.train_set, self.val_set)
@@ -236,6 +246,11 @@ class TrainDiffusionWorkspace(BaseWorkspace):
             num_training_steps=self.total_steps,
         )
         self._register_state()
+        self._record_manifest(resumed=self._restore_or_start())
+
+    def _restore_or_start(self) -> bool:
+        """Resume from latest.ckpt (-> True), else start fresh, from training.init_from if set (-> False)."""
+        cfg = self.cfg
         latest = self.checkpoint_path("latest")
         if cfg.training.resume and os.path.isfile(latest):
             self.load_checkpoint(latest)
@@ -243,7 +258,7 @@ class TrainDiffusionWorkspace(BaseWorkspace):
             if self.ema is not None:
                 self.ema.model.to(self.device)
             log.info("resumed from %s at epoch %d, step %d", latest, self.epoch, self.global_step)
-            return
+            return True
         if cfg.training.resume:
             log.warning("training.resume=true but %s does not exist; starting fresh", latest)
         if cfg.training.init_from:
@@ -252,6 +267,48 @@ class TrainDiffusionWorkspace(BaseWorkspace):
         if self.ema is not None:
             self.ema.model.normalizer.load_state_dict(self.model.normalizer.state_dict())
             self.ema.model.to(self.device)
+        return False
+
+    # --- run files ------------------------------------------------------------------------
+    def manifest(self) -> RunManifest:
+        """What this run is: its config group choices, data, split per buffer and fitted normaliser."""
+        cfg = self.cfg
+        splits = [{"path": path, "train": train, "val": val} for path, train, val
+                  in zip(cfg.training.dataset_paths, self.train_set.split_ids, self.val_set.split_ids)]
+        normalizer = {key: {name: t.tolist() for name, t in self.model.normalizer[key].state_dict().items()}
+                      for key in self.model.normalizer.keys()}
+        encoder, denoiser = self.choices["encoder"], self.choices["denoiser"]
+        return RunManifest(
+            tasks=command_line_tasks() or [str(cfg.task.name)], encoder=encoder, denoiser=denoiser,
+            architecture=architecture_label(encoder, denoiser),
+            filters=OmegaConf.to_container(cfg.dataset.filters, resolve=True) if cfg.dataset.filters else None,
+            val_ratio=float(cfg.dataset.val_ratio), splits=splits,
+            n_demos=sum(len(s["train"]) + len(s["val"]) for s in splits), normalizer=normalizer,
+            n_obs_steps=int(cfg.n_obs_steps), horizon=int(cfg.horizon), n_action_steps=int(cfg.n_action_steps),
+            image_size=[int(n) for n in cfg.task.image_size], seed=int(cfg.seed))
+
+    def _record_manifest(self, resumed: bool) -> None:
+        """Write <run dir>/manifest.json; a resumed run's manifest must stay the one it was started with."""
+        manifest, path = asdict(self.manifest()), manifest_path(self.output_dir)
+        if resumed and os.path.isfile(path):
+            recorded = asdict(read_manifest(self.output_dir))
+            changed = [k for k, v in manifest.items() if recorded[k] != v]
+            if changed:
+                raise ValueError(f"training.resume=true: this config gives other {changed} than {path} records; "
+                                 "a resumed run keeps its data, split and normaliser (resume with its own overrides)")
+            return
+        write_manifest(self.output_dir, RunManifest(**manifest))
+
+    def save_checkpoint(self, paths: str | list[str]) -> None:
+        """The full run state and, written first so that no checkpoint lacks one, its policy file
+        (config + eval weights) beside each path."""
+        paths = [paths] if isinstance(paths, str) else list(paths)
+        first, *others = [policy_file_path(p) for p in paths]
+        write_policy_file(first, self.eval_policy, self.resolved_config(),
+                          weights="ema_model" if self.ema is not None else "model")
+        for path in others:
+            copy_checkpoint(first, path)
+        super().save_checkpoint(paths)
 
     @property
     def total_steps(self) -> int:
@@ -270,7 +327,7 @@ class TrainDiffusionWorkspace(BaseWorkspace):
         self.setup()
         name = cfg.logging.name or run_name(self.output_dir)
         logger = RunLogger(self.output_dir, mode=cfg.logging.mode, project=cfg.logging.project, name=name,
-                           config=OmegaConf.to_container(cfg, resolve=True), run_id=self.wandb_run_id)
+                           config=self.resolved_config(), run_id=self.wandb_run_id)
         self.wandb_run_id = logger.run_id
         last_epoch = min(self.num_epochs, cfg.training.stop_after_epoch or math.inf)
         try:

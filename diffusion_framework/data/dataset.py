@@ -81,6 +81,7 @@ class EpisodeDataset(torch.utils.data.Dataset):
         self._readers: list[dict[str, tuple[Any, int | None]]] = []
         self.skipped_episodes: list[tuple[str, int]] = []
         self.episodes: list[tuple[str, int]] = []
+        self.split_ids: list[list[int]] = []  # per buffer: its episodes in this split, short ones included
         for source in sources:
             rb = source if isinstance(source, ReplayBuffer) else ReplayBuffer.open(source, mode="r")
             missing = [k for k in [*obs_keys, ACTION_KEY] if k not in rb]
@@ -89,6 +90,7 @@ class EpisodeDataset(torch.utils.data.Dataset):
             chosen = select_episodes(rb.episode_metas(), filters)
             train, val = split_episodes(len(chosen), val_ratio, seed)
             episodes = [chosen[j] for j in (train if split == "train" else val)]
+            self.split_ids.append(episodes)
             needed = sorted(set(obs_keys) | {ACTION_KEY})
             if rb.is_in_memory:
                 data, local = rb, episodes

@@ -12,9 +12,9 @@ from typing import Any, Callable, Mapping
 
 from omegaconf import DictConfig, OmegaConf
 
+from diffusion_framework.common.manifest import RunManifest, policy_file_path, read_manifest, run_dir_of
 from diffusion_framework.eval.ballot import make_ballot
-from diffusion_framework.eval.report import (architecture_label, choose_best, heldout_markdown, markdown_table,
-                                              write_report)
+from diffusion_framework.eval.report import choose_best, heldout_markdown, markdown_table, write_report
 from diffusion_framework.eval.rollout import RolloutConfig, StopKey, run_rollout
 from diffusion_framework.eval.sweep import (CheckpointInfo, RolloutResult, TrialSpec, find_checkpoints, planned_seeds,
                                              run_heldout, run_sweep)
@@ -22,38 +22,16 @@ from diffusion_framework.eval.votes import FILENAME, TrialKey, VoteStore
 from diffusion_framework.eval.vpr import VPRTable
 
 log = logging.getLogger(__name__)
-DENOISER_NAMES = {"ConditionalUnet1D": "unet", "TransformerDenoiser": "transformer"}
 
 
 def _plain(node: Any) -> Any:
     return OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node
 
 
-def run_description(train_cfg: Mapping[str, Any]) -> dict[str, Any]:
-    """Task, architecture and demo count of a training run, from a checkpoint's config."""
-    encoder = (train_cfg.get("encoder") or {}).get("backbone")
-    target = str((train_cfg.get("denoiser") or {}).get("_target_", ""))
-    denoiser = DENOISER_NAMES.get(target.rsplit(".", 1)[-1], target.rsplit(".", 1)[-1] or None)
-    return {"task": train_cfg["task"]["name"], "encoder": encoder, "denoiser": denoiser,
-            "architecture": architecture_label(encoder, denoiser), "n_demos": count_demos(train_cfg)}
-
-
-def count_demos(train_cfg: Mapping[str, Any]) -> int | None:
-    """Episodes the run was trained on (train + val, after its filters); None if the data is gone."""
-    from diffusion_framework.data.dataset import select_episodes
-    from diffusion_framework.data.replay_buffer import ReplayBuffer
-
-    training = train_cfg.get("training") or {}
-    paths = training.get("dataset_paths") or [train_cfg["task"].get("dataset_path")]
-    filters = (train_cfg.get("dataset") or {}).get("filters")
-    total = 0
-    for path in paths:
-        if not path or not os.path.exists(path):
-            log.warning("demo count unknown: training data %s is not here", path)
-            return None
-        with ReplayBuffer.open(path, mode="r") as rb:
-            total += len(select_episodes(rb.episode_metas(), filters))
-    return total
+def run_description(manifest: RunManifest) -> dict[str, Any]:
+    """Task(s), architecture and demo count of a training run, from its manifest."""
+    return {"task": "+".join(manifest.tasks), "encoder": manifest.encoder, "denoiser": manifest.denoiser,
+            "architecture": manifest.architecture, "n_demos": manifest.n_demos}
 
 
 def eval_task(task_cfg: DictConfig, case_seed: int | None) -> tuple[DictConfig, dict[str, Any] | None]:
@@ -167,14 +145,14 @@ def optional_timing(rollout: RolloutConfig) -> dict[str, Any]:
 
 def evaluate(cfg: DictConfig) -> dict[str, Any]:
     """Sweep, vote and report; returns the summary written to ``<eval_dir>/summary.json``."""
-    from diffusion_framework.common.checkpoint import load_checkpoint
     from diffusion_framework.env.factory import make_env
-    from diffusion_framework.policy.loading import load_policy
+    from diffusion_framework.policy.loading import load_policy, read_policy_config
 
     checkpoints = find_checkpoints(cfg.run_dir, _plain(cfg.checkpoints))
     eval_dir = cfg.eval_dir or os.path.join(str(cfg.run_dir), "eval")
     heldout_trials = heldout_trials_of(cfg)
-    train_cfg = OmegaConf.create(load_checkpoint(checkpoints[0].path)["cfg"])
+    description = run_description(read_manifest(run_dir_of(checkpoints[0].path)))
+    train_cfg = read_policy_config(policy_file_path(checkpoints[0].path))
     task_cfg, layouts = eval_task(train_cfg.task, cfg.case_seed)
     env_cfg = OmegaConf.merge(cfg.env, {"n_obs_steps": int(train_cfg.n_obs_steps)})
     evaluators = [str(e) for e in cfg.evaluators]
@@ -214,7 +192,7 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
                                        seed=int(cfg.seed), **sweep)
             trials = [{"checkpoint": o.checkpoint, "case": o.case, "trial": o.trial,
                        **store.rollout(TrialKey(o.checkpoint, o.case, o.trial))} for o in store.outcomes()]
-    info = {"run_dir": str(cfg.run_dir), **run_description(_plain(train_cfg)), "evaluators": evaluators,
+    info = {"run_dir": str(cfg.run_dir), **description, "evaluators": evaluators,
             "ballot": str(cfg.ballot.kind), "n_trials": int(cfg.n_trials), "cases": cases,
             "policy": f"{'EMA' if pcfg.use_ema else 'raw'} weights, {pcfg.scheduler} {pcfg.num_inference_steps} steps, "
                       f"{pcfg.precision}",

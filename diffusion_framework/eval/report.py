@@ -1,10 +1,11 @@
 """Results a person can use: VPR tables, the VPR-vs-epoch plot, the best checkpoint, Table I.
 
 Per evaluation (eval dir): ``report.md``, ``vpr.csv``, ``trials.csv`` (what the robot did in each
-trial: actions sent and dropped, inference time), ``vpr_vs_epoch.png``, ``best.ckpt`` (a link
-to, or copy of, the best checkpoint) and ``summary.json``. In simulation every VPR
-has the predicate's success rate ("true success") beside it; with held-out trials the
-chosen checkpoint's re-evaluation is reported apart from the sweep.
+trial: actions sent and dropped, inference time), ``vpr_vs_epoch.png``, ``best.ckpt`` and
+``best.safetensors`` (links to, or copies of, the best checkpoint and its policy file) and
+``summary.json``. In simulation every VPR has the predicate's success rate ("true success")
+beside it; with held-out trials the chosen checkpoint's re-evaluation is reported apart from
+the sweep.
 Across runs: ``python -m diffusion_framework.eval.report outputs/`` gathers every
 ``summary.json`` below a folder into the paper's Table I layout (task x architecture,
 best-checkpoint VPR, demo count) and writes ``table1.md`` / ``table1.csv`` there.
@@ -20,6 +21,7 @@ import shutil
 import sys
 from typing import Any, Mapping, Sequence
 
+from diffusion_framework.common.manifest import policy_file_path
 from diffusion_framework.env.action_queue import COUNT_KEYS
 from diffusion_framework.eval.sweep import CheckpointInfo, heldout_name
 from diffusion_framework.eval.vpr import Rate, VPRTable, wilson_interval
@@ -36,16 +38,7 @@ def small_sample_note(n_per_case: int | None) -> str:
         text += (f" With {n_per_case} trials per case a single case's interval is up to {width:.2f} wide: "
                  "read single cases as rough, and checkpoints whose intervals overlap as not clearly different.")
     return text
-ENCODER_LABELS = {"resnet18": "Res18", "resnet34": "Res34", "fpn_resnet34": "FPN"}
-DENOISER_LABELS = {"unet": "UNet", "transformer": "TF"}
-PAPER_ARCHITECTURES = ["Res18/UNet", "Res18/TF", "Res34/TF", "FPN/TF"]
-
-
-def architecture_label(encoder: str | None, denoiser: str | None) -> str:
-    """'Res18/UNet' style label of Table I; unknown names are shown as they are."""
-    enc = ENCODER_LABELS.get(str(encoder), str(encoder))
-    den = DENOISER_LABELS.get(str(denoiser), str(denoiser))
-    return f"{enc}/{den}"
+PAPER_ARCHITECTURES = ["Res18/UNet", "Res18/TF", "Res34/TF", "FPN/TF"]  # manifest.architecture_label's
 
 
 def _fmt(rate: Rate | None) -> str:
@@ -100,17 +93,23 @@ def choose_best(table: VPRTable, checkpoints: Sequence[CheckpointInfo]) -> dict[
             "tie_broken_by_later_epoch": bool(tied), "note": note}
 
 
-def link_best(best_path: str, eval_dir: str) -> str:
-    """Point ``eval_dir/best.ckpt`` at the best checkpoint (a relative symlink, else a copy)."""
-    target = os.path.join(eval_dir, "best.ckpt")
+def _link(source: str, target: str) -> None:
+    """Point `target` at `source` (a relative symlink, else a copy), atomically."""
     tmp = target + ".tmp"
     if os.path.lexists(tmp):
         os.remove(tmp)
     try:
-        os.symlink(os.path.relpath(os.path.abspath(best_path), os.path.abspath(eval_dir)), tmp)
+        os.symlink(os.path.relpath(os.path.abspath(source), os.path.dirname(os.path.abspath(target))), tmp)
     except OSError:
-        shutil.copyfile(best_path, tmp)
-    os.replace(tmp, target)  # atomic: best.ckpt is never half-written
+        shutil.copyfile(source, tmp)
+    os.replace(tmp, target)  # atomic: the target is never half-written
+
+
+def link_best(best_path: str, eval_dir: str) -> str:
+    """Point ``eval_dir/best.ckpt`` at the best checkpoint and ``best.safetensors`` at its policy file."""
+    target = os.path.join(eval_dir, "best.ckpt")
+    _link(policy_file_path(best_path), policy_file_path(target))
+    _link(best_path, target)
     return target
 
 
@@ -281,7 +280,7 @@ def _best_line(best: Mapping[str, Any]) -> str:
               if success else "")
     return (f"**Best checkpoint: {best['checkpoint']}** "
             f"(VPR {best['vpr']:.2f} [{best['ci_low']:.2f}, {best['ci_high']:.2f}], n={best['n']}{beside}); "
-            f"{best['note']}. Linked as `best.ckpt`.")
+            f"{best['note']}. Linked as `best.ckpt` (its policy file as `best.safetensors`).")
 
 
 def write_report(eval_dir: str, table: VPRTable, checkpoints: Sequence[CheckpointInfo],

@@ -1,22 +1,98 @@
-"""Rebuild a trained policy from a checkpoint's own config (no workspace import needed)."""
+"""Policy files: a trained policy's config and eval weights (safetensors), and rebuilding the policy.
+
+Beside every checkpoint `checkpoints/epoch=0050.ckpt` training writes `checkpoints/epoch=0050.safetensors`:
+the EMA weights (the model's where the run kept no EMA), with the resolved training config as JSON
+(metadata "config") and which weights they are (metadata "weights": "ema_model" or "model").
+"""
 from __future__ import annotations
+
+import json
+import os
+from typing import Any
 
 import hydra
 import torch
 from omegaconf import DictConfig, OmegaConf, open_dict
+from safetensors import SafetensorError, safe_open
+from safetensors.torch import save
 
-from diffusion_framework.common.checkpoint import load_checkpoint
+from diffusion_framework.common.atomic import write_atomically
+from diffusion_framework.common.checkpoint import CheckpointError, load_checkpoint
+from diffusion_framework.common.manifest import policy_file_path
 from diffusion_framework.policy.diffusion_policy import DiffusionPolicy
+
+def write_policy_file(path: str, policy: torch.nn.Module, config: dict[str, Any], weights: str) -> str:
+    """Write `policy`'s state dict and `config` (JSON) to `path`, atomically; `weights` says which they are."""
+    state = {k: v.detach().cpu().contiguous() for k, v in policy.state_dict().items()}
+    data = save(state, metadata={"config": json.dumps(config), "weights": weights})
+    return write_atomically(path, lambda f: f.write(data))
+
+
+def _what_is_wrong(path: str) -> str:
+    """Why safetensors cannot read `path`: empty, not a safetensors file, or cut short."""
+    size = os.path.getsize(path)
+    if size == 0:
+        return "it is empty (0 bytes)"
+    with open(path, "rb") as f:
+        head = f.read(8)
+        n = int.from_bytes(head, "little")
+        header = f.read(n) if len(head) == 8 and n <= size - 8 else None
+    try:
+        entries = json.loads(header) if header is not None else None
+    except ValueError:
+        entries = None
+    if not isinstance(entries, dict):
+        return f"it is not a safetensors file (an 8-byte header length, then a JSON header); its first bytes are {head!r}"
+    end = 8 + n + max((v["data_offsets"][1] for v in entries.values() if isinstance(v, dict) and "data_offsets" in v),
+                      default=0)
+    if end > size:
+        return f"it looks truncated: {size} of the {end} bytes its header lists (copied or killed while being written?)"
+    return f"its {size} bytes are a safetensors file that cannot be read"
+
+
+def _read(path: str, tensors: bool) -> tuple[dict[str, str], dict[str, torch.Tensor]]:
+    """-> (metadata, tensors or {}) of policy file `path`, with a clear error if it cannot be read."""
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"policy file {path!r} does not exist (runs trained before policy files were "
+                                "written have none: retrain, or evaluate them with the code they were trained with)")
+    try:
+        with safe_open(path, framework="pt") as f:
+            metadata = f.metadata() or {}
+            state = {k: f.get_tensor(k) for k in f.keys()} if tensors else {}
+    except (SafetensorError, OSError, ValueError) as err:
+        raise CheckpointError(f"policy file {path!r} cannot be read: {_what_is_wrong(path)} "
+                              f"({type(err).__name__})") from err
+    missing = [k for k in ("config", "weights") if k not in metadata]
+    if missing:
+        raise CheckpointError(f"policy file {path!r} lacks metadata {missing}; has {sorted(metadata)}")
+    return metadata, state
+
+
+def read_policy_config(path: str) -> DictConfig:
+    """The training config stored in policy file `path` (its header only; no weights are read)."""
+    return OmegaConf.create(json.loads(_read(path, tensors=False)[0]["config"]))
+
+
+def build_policy(config: dict[str, Any] | DictConfig, state: dict[str, torch.Tensor],
+                 device: str | torch.device) -> tuple[DiffusionPolicy, DictConfig]:
+    """-> (the config's policy with weights `state`, in eval mode on `device`, the config)."""
+    cfg = OmegaConf.create(config)
+    with open_dict(cfg):
+        cfg.policy.encoder.pretrained_path = None  # the weights are the trained ones
+    policy: DiffusionPolicy = hydra.utils.instantiate(cfg.policy)
+    policy.load_state_dict(state)
+    return policy.to(device).eval(), cfg
 
 
 def load_policy(ckpt_path: str, use_ema: bool = True,
                 device: str | torch.device = "cpu") -> tuple[DiffusionPolicy, DictConfig]:
-    """-> (policy in eval mode on `device`, the run's config). EMA weights unless use_ema=False."""
-    payload = load_checkpoint(ckpt_path)
-    cfg = OmegaConf.create(payload["cfg"])
-    with open_dict(cfg):
-        cfg.policy.encoder.pretrained_path = None  # the weights come from the checkpoint
-    policy: DiffusionPolicy = hydra.utils.instantiate(cfg.policy)
-    key = "ema_model" if use_ema and payload.get("ema_model") is not None else "model"
-    policy.load_state_dict(payload[key])
-    return policy.to(device).eval(), cfg
+    """-> (policy in eval mode on `device`, the run's config) of checkpoint `ckpt_path`.
+
+    The weights of its policy file (EMA ones where the run kept an EMA; no pickle is read), or with
+    use_ema=False the raw model weights, which only the full checkpoint holds.
+    """
+    if not use_ema:
+        payload = load_checkpoint(ckpt_path)
+        return build_policy(payload["cfg"], payload["model"], device)
+    metadata, state = _read(policy_file_path(ckpt_path), tensors=True)
+    return build_policy(json.loads(metadata["config"]), state, device)
