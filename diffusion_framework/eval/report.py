@@ -261,7 +261,8 @@ def plot_vpr(path: str, table: VPRTable, checkpoints: Sequence[CheckpointInfo], 
 def _header(table: VPRTable, info: Mapping[str, Any]) -> list[str]:
     """report.md's list of what was evaluated and how."""
     evaluators = list(info.get("evaluators", []))
-    lines = [f"- run: `{info.get('run_dir', '?')}`",
+    lines = [f"- run: `{info.get('run_dir', '?')}` ({info.get('architecture', '?')}, trained on "
+             f"{info.get('n_demos', '?')} demos)",
              f"- evaluators ({len(evaluators)}): {', '.join(evaluators)}; ballot: {info.get('ballot', '?')}",
              "- rule: a trial is positive only if every evaluator votes positive; VPR = positive trials / trials"]
     if table.success_per_checkpoint:
