@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import os
 import shutil
-from typing import Any
+from collections.abc import Callable
+from typing import Any, BinaryIO
 
 import torch
 
@@ -31,15 +32,23 @@ class CheckpointError(ValueError):
     """A checkpoint file that cannot be read, with what is wrong with it."""
 
 
-def _what_is_wrong(path: str) -> str:
-    """Why torch cannot read `path`: empty, cut short, or not a torch file at all."""
+def unreadable(kind: str, path: str, err: Exception, diagnose: Callable[[BinaryIO, int], str]) -> CheckpointError:
+    """The error for file `path` its reader raised `err` on: `diagnose(file, size)` says what is wrong
+    with a non-empty file."""
     size = os.path.getsize(path)
     if size == 0:
-        return "it is empty (0 bytes)"
-    with open(path, "rb") as f:
-        head = f.read(4)
-        f.seek(max(0, size - 65_557))  # a zip archive ends with its directory's end record
-        tail = f.read()
+        what = "it is empty (0 bytes)"
+    else:
+        with open(path, "rb") as f:
+            what = diagnose(f, size)
+    return CheckpointError(f"{kind} {path!r} cannot be read: {what} ({type(err).__name__})")
+
+
+def _zip_trouble(f: BinaryIO, size: int) -> str:
+    """Why torch cannot read a checkpoint: cut short, or not a torch file (a zip archive) at all."""
+    head = f.read(4)
+    f.seek(max(0, size - 65_557))  # a zip archive ends with its directory's end record
+    tail = f.read()
     if head != b"PK\x03\x04":
         return f"it is not a torch checkpoint (a zip archive); its first bytes are {head!r}"
     if b"PK\x05\x06" not in tail:
@@ -56,8 +65,7 @@ def load_checkpoint(path: str | os.PathLike, required: tuple[str, ...] = ("cfg",
     try:  # our own files: they hold RNG states and configs, not only tensors
         payload = torch.load(path, map_location=map_location, weights_only=False)
     except Exception as err:  # noqa: BLE001 - unpickling raises many types; all mean "unreadable"
-        raise CheckpointError(f"checkpoint {path!r} cannot be read: {_what_is_wrong(path)} "
-                              f"({type(err).__name__})") from err
+        raise unreadable("checkpoint", path, err, _zip_trouble) from err
     if not isinstance(payload, dict):
         raise ValueError(f"checkpoint {path!r} holds a {type(payload).__name__}, expected a dict")
     missing = [k for k in required if k not in payload]

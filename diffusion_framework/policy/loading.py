@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import json
 import os
-from typing import Any
+from typing import Any, BinaryIO
 
 import hydra
 import torch
@@ -17,7 +17,7 @@ from safetensors import SafetensorError, safe_open
 from safetensors.torch import save
 
 from diffusion_framework.common.atomic import write_atomically
-from diffusion_framework.common.checkpoint import CheckpointError, load_checkpoint
+from diffusion_framework.common.checkpoint import CheckpointError, load_checkpoint, unreadable
 from diffusion_framework.common.manifest import policy_file_path
 from diffusion_framework.policy.diffusion_policy import DiffusionPolicy
 
@@ -28,17 +28,12 @@ def write_policy_file(path: str, policy: torch.nn.Module, config: dict[str, Any]
     return write_atomically(path, lambda f: f.write(data))
 
 
-def _what_is_wrong(path: str) -> str:
-    """Why safetensors cannot read `path`: empty, not a safetensors file, or cut short."""
-    size = os.path.getsize(path)
-    if size == 0:
-        return "it is empty (0 bytes)"
-    with open(path, "rb") as f:
-        head = f.read(8)
-        n = int.from_bytes(head, "little")
-        header = f.read(n) if len(head) == 8 and n <= size - 8 else None
+def _safetensors_trouble(f: BinaryIO, size: int) -> str:
+    """Why safetensors cannot read a policy file: not a safetensors file, or cut short."""
+    head = f.read(8)
+    n = int.from_bytes(head, "little")
     try:
-        entries = json.loads(header) if header is not None else None
+        entries = json.loads(f.read(n)) if len(head) == 8 and n <= size - 8 else None
     except ValueError:
         entries = None
     if not isinstance(entries, dict):
@@ -60,8 +55,7 @@ def _read(path: str, tensors: bool) -> tuple[dict[str, str], dict[str, torch.Ten
             metadata = f.metadata() or {}
             state = {k: f.get_tensor(k) for k in f.keys()} if tensors else {}
     except (SafetensorError, OSError, ValueError) as err:
-        raise CheckpointError(f"policy file {path!r} cannot be read: {_what_is_wrong(path)} "
-                              f"({type(err).__name__})") from err
+        raise unreadable("policy file", path, err, _safetensors_trouble) from err
     missing = [k for k in ("config", "weights") if k not in metadata]
     if missing:
         raise CheckpointError(f"policy file {path!r} lacks metadata {missing}; has {sorted(metadata)}")
