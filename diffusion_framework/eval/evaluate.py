@@ -6,6 +6,7 @@ and the sim's layouts are drawn from another seed than training's (``case_seed``
 """
 from __future__ import annotations
 
+import functools
 import logging
 import os
 from typing import Any, Callable, Mapping
@@ -143,10 +144,20 @@ def optional_timing(rollout: RolloutConfig) -> dict[str, Any]:
                               ("inference_s", rollout.inference_s)) if v not in (None, 0.0)}
 
 
+def load_for_eval(path: str, pcfg: DictConfig) -> tuple[Any, DictConfig]:
+    """The policy of checkpoint `path` with eval_real.yaml's `policy.*` (weights, sampler, precision, device)."""
+    from diffusion_framework.policy.loading import load_policy
+
+    policy, policy_cfg = load_policy(path, use_ema=bool(pcfg.use_ema), device=str(pcfg.device))
+    policy.set_noise_scheduler(str(pcfg.scheduler), int(pcfg.num_inference_steps))
+    policy.set_precision(str(pcfg.precision))
+    return policy, policy_cfg
+
+
 def evaluate(cfg: DictConfig) -> dict[str, Any]:
     """Sweep, vote and report; returns the summary written to ``<eval_dir>/summary.json``."""
     from diffusion_framework.env.factory import make_env
-    from diffusion_framework.policy.loading import load_policy, read_policy_config
+    from diffusion_framework.policy.loading import read_policy_config
 
     checkpoints = find_checkpoints(cfg.run_dir, _plain(cfg.checkpoints))
     eval_dir = cfg.eval_dir or os.path.join(str(cfg.run_dir), "eval")
@@ -157,13 +168,6 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     env_cfg = OmegaConf.merge(cfg.env, {"n_obs_steps": int(train_cfg.n_obs_steps)})
     evaluators = [str(e) for e in cfg.evaluators]
     pcfg = cfg.policy
-
-    def load(path: str):
-        policy, policy_cfg = load_policy(path, use_ema=bool(pcfg.use_ema), device=str(pcfg.device))
-        policy.set_noise_scheduler(str(pcfg.scheduler), int(pcfg.num_inference_steps))
-        policy.set_precision(str(pcfg.precision))
-        return policy, policy_cfg
-
     episodes_path = os.path.join(eval_dir, "rollouts.zarr") if cfg.rollout.record_video else None
     with make_env(env_cfg, task_cfg, replay_buffer_path=episodes_path) as env:
         if layouts and not env.scene.simulated:
@@ -179,7 +183,8 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
                     "time_limit_s": rollout.time_limit_s, "latency_s": rollout.latency_s,
                     **optional_timing(rollout),
                     "env": _plain(env_cfg), **optional_protocol(heldout_trials, layouts)}
-        runner = PolicyTrialRunner(env, load, rollout, _plain(train_cfg.task.shape_meta), stop_key=cfg.stop_key,
+        runner = PolicyTrialRunner(env, functools.partial(load_for_eval, pcfg=pcfg), rollout,
+                                   _plain(train_cfg.task.shape_meta), stop_key=cfg.stop_key,
                                    ready=arrange_each_case(env))
         ballot = make_ballot(_plain(cfg.ballot), evaluators)
         log.info("evaluating %d checkpoints x %d cases x %d trials into %s",
