@@ -31,7 +31,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from omegaconf import OmegaConf, open_dict  # noqa: E402
 
-from diffusion_framework.configs import compose_config  # noqa: E402
+from diffusion_framework.configs import compose_config, compose_with_choices  # noqa: E402
 from diffusion_framework.env.factory import make_env  # noqa: E402
 from diffusion_framework.eval.evaluate import eval_task  # noqa: E402
 from diffusion_framework.eval.rollout import RolloutConfig, run_rollout  # noqa: E402
@@ -43,10 +43,10 @@ from workspaces.train_diffusion_workspace import TrainDiffusionWorkspace  # noqa
 
 def train(overrides: list[str], buffer: str, seed: int, budgets: list[int], out_dir: str) -> dict[int, str]:
     """One run of max(budgets) steps; -> {budget: checkpoint path}."""
-    cfg = compose_config("train", [*overrides, f"training.dataset_paths=[{buffer}]", f"seed={seed}",
-                                   "logging.mode=disabled", f"training.max_steps={max(budgets)}",
-                                   f"training.checkpoint_steps=[{','.join(map(str, budgets))}]"])
-    ws = TrainDiffusionWorkspace(cfg, output_dir=out_dir)
+    cfg, choices = compose_with_choices("train", [
+        *overrides, f"training.dataset_paths=[{buffer}]", f"seed={seed}", "logging.mode=disabled",
+        f"training.max_steps={max(budgets)}", f"training.checkpoint_steps=[{','.join(map(str, budgets))}]"])
+    ws = TrainDiffusionWorkspace(cfg, output_dir=out_dir, choices=choices)
     ws.run()
     return {b: ws.checkpoint_path(f"step{b}") for b in budgets}
 

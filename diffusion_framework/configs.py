@@ -11,7 +11,7 @@ import os
 
 from hydra import compose, initialize_config_dir
 from hydra.core.config_store import ConfigStore
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf, open_dict
 
 from diffusion_framework.env.cameras.rigs import OpenCVCameraRig, RealSenseCameraRig, SimCameraRig
 from diffusion_framework.env.config import RealEnvConfig, SimEnvConfig
@@ -41,8 +41,19 @@ def register_configs() -> None:
             store.store(group=f"schema/{group}", name=name, node=node)
 
 
-def compose_config(name: str, overrides: list[str] = (), config_dir: str = CONF_DIR) -> DictConfig:
-    """conf/<name>.yaml composed with `overrides`, as `python <name>.py <overrides>` would compose it."""
+def compose_with_choices(name: str, overrides: list[str] = (),
+                         config_dir: str = CONF_DIR) -> tuple[DictConfig, dict[str, str | None]]:
+    """conf/<name>.yaml composed with `overrides` as `python <name>.py <overrides>` would compose it,
+    outside Hydra's main, and its config group choices (encoder=..., denoiser=...)."""
     register_configs()
     with initialize_config_dir(config_dir=os.path.abspath(config_dir), version_base="1.3"):
-        return compose(config_name=name, overrides=list(overrides))
+        cfg = compose(config_name=name, overrides=list(overrides), return_hydra_config=True)
+    choices = OmegaConf.to_container(cfg.hydra.runtime.choices)
+    with open_dict(cfg):
+        del cfg["hydra"]
+    return cfg, choices
+
+
+def compose_config(name: str, overrides: list[str] = (), config_dir: str = CONF_DIR) -> DictConfig:
+    """conf/<name>.yaml composed with `overrides`, as `python <name>.py <overrides>` would compose it."""
+    return compose_with_choices(name, overrides, config_dir)[0]

@@ -6,7 +6,7 @@ import os
 import numpy as np
 from omegaconf import DictConfig
 
-from diffusion_framework.configs import compose_config
+from diffusion_framework.configs import compose_with_choices
 from diffusion_framework.data.replay_buffer import ReplayBuffer
 
 REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -77,4 +77,12 @@ def tiny_overrides(dataset_paths: list[str], encoder: str = "resnet18", denoiser
 
 def compose_train(overrides: list[str]) -> DictConfig:
     """conf/train.yaml composed with `overrides`, as `python train.py <overrides>` would."""
-    return compose_config("train", overrides)
+    return compose_with_choices("train", overrides)[0]
+
+
+def train_workspace(overrides: list[str], output_dir: str | os.PathLike):
+    """The workspace `python train.py <overrides>` runs, writing into `output_dir`."""
+    from workspaces.train_diffusion_workspace import TrainDiffusionWorkspace
+
+    cfg, choices = compose_with_choices("train", overrides)
+    return TrainDiffusionWorkspace(cfg, output_dir=os.fspath(output_dir), choices=choices)

@@ -61,9 +61,11 @@ class BaseWorkspace:
     extend `extra_state` / `load_extra_state` for plain values.
     """
 
-    def __init__(self, cfg: DictConfig, output_dir: str | None = None):
+    def __init__(self, cfg: DictConfig, output_dir: str | None = None,
+                 choices: dict[str, str | None] | None = None):
         self.cfg = cfg
         self._output_dir = output_dir
+        self._choices = choices
         self.stateful: dict[str, Any] = {}
         self.epoch = 0
         self.global_step = 0
@@ -74,6 +76,13 @@ class BaseWorkspace:
         if self._output_dir is None:
             self._output_dir = HydraConfig.get().runtime.output_dir
         return self._output_dir
+
+    @property
+    def choices(self) -> dict[str, str | None]:
+        """The config group choices (`encoder: resnet18`, ...): as given, else the running Hydra app's."""
+        if self._choices is None:
+            self._choices = OmegaConf.to_container(HydraConfig.get().runtime.choices)
+        return self._choices
 
     def checkpoint_path(self, tag: str = "latest") -> str:
         """`checkpoints/latest.ckpt` or, for an epoch number, `checkpoints/epoch=0050.ckpt`."""
@@ -88,8 +97,11 @@ class BaseWorkspace:
         self.global_step = int(payload["global_step"])
         self.wandb_run_id = payload.get("wandb_run_id")
 
+    def resolved_config(self) -> dict[str, Any]:
+        return OmegaConf.to_container(self.cfg, resolve=True)
+
     def checkpoint_payload(self) -> dict[str, Any]:
-        payload = {"cfg": OmegaConf.to_container(self.cfg, resolve=True), "rng": get_rng_state()}
+        payload = {"cfg": self.resolved_config(), "rng": get_rng_state()}
         payload.update({name: obj.state_dict() for name, obj in self.stateful.items()})
         payload.update(self.extra_state())
         return payload
