@@ -9,6 +9,8 @@
 defaults:
   - env: sim
   - ballot: sim
+  - /schema/eval/policy@policy        # weights, sampler, precision: diffusion_framework/eval/evaluate.py (EvalPolicyConfig)
+  - /schema/eval/rollout@rollout      # time limit, latency, timing, video: diffusion_framework/eval/rollout.py (RolloutConfig)
   - _self_
 
 run_dir: ???               # a train.py run dir (its checkpoints/*.ckpt are swept)
@@ -20,23 +22,6 @@ evaluators: [evaluator_1, evaluator_2, evaluator_3, evaluator_4]   # the paper: 
 seed: 0                    # trial seeds derive from (seed, checkpoint, case, trial)
 heldout_trials: 0          # per case: the chosen checkpoint again, on seeds no sweep trial used; 0: off
 case_seed: null            # sim: draw the cases (layouts) from this seed, not training's task.sim.case_seed
-
-policy:
-  use_ema: true
-  scheduler: ddim          # ddim | ddpm | dpmsolver++ | unipc
-  num_inference_steps: 10
-  precision: fp32          # bf16: weights in bfloat16, fast on CPUs with AMX (bench/inference.py --precision bf16)
-  device: cpu
-
-rollout:
-  time_limit_s: null       # default: the task's time_limit_s
-  latency_s: 0.0           # added to every action's due time: obs_time + (k+1)/control_hz + env.latency.robot_action_s + this
-  actions_per_inference: null   # observe + infer again once this many of a chunk's actions are due; the rest
-                                # keep running meanwhile until the new chunk replaces them (null: whole chunk)
-  inference_s: 0.0         # sim only: simulated seconds charged per inference (0: the clock stops while the
-                           # policy thinks; measured: its wall time), with env.latency.* and the cameras'
-                           # latency_s the sim shows what hardware would, dropped actions included
-  record_video: true       # every trial as an episode of <eval_dir>/rollouts.zarr + an mp4 per camera
 
 stop_key: s                # key that ends a trial early (read only when stdin is a terminal); null: none
 progress: true

@@ -19,6 +19,8 @@ from diffusion_framework.env.robots.sim_robot import SimArm
 from diffusion_framework.env.teleop.keyboard import KeyboardTeleopConfig
 from diffusion_framework.env.teleop.scripted import ScriptedTeleopConfig
 from diffusion_framework.eval.ballot import SimBallotConfig, TerminalBallotConfig
+from diffusion_framework.eval.evaluate import EvalPolicyConfig
+from diffusion_framework.eval.rollout import RolloutConfig
 from diffusion_framework.model.optimizer import AdamWRecipeConfig
 
 CONF_DIR = os.path.normpath(os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "conf"))
@@ -30,6 +32,7 @@ SCHEMAS = {
     "teleop": {"scripted": ScriptedTeleopConfig, "keyboard": KeyboardTeleopConfig},
     "ballot": {"sim": SimBallotConfig, "terminal": TerminalBallotConfig},
     "optimizer": {"adamw": AdamWRecipeConfig},
+    "eval": {"policy": EvalPolicyConfig, "rollout": RolloutConfig},
 }
 
 

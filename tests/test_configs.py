@@ -44,7 +44,7 @@ def _leaves(node: dict, prefix: str = "") -> dict:
 
 
 @pytest.mark.parametrize("group, name", [(g, n) for g, names in SCHEMAS.items() for n in names
-                                          if (g, n) != ("optimizer", "adamw")])
+                                          if g != "eval" and (g, n) != ("optimizer", "adamw")])
 def test_no_yaml_restates_a_default_its_schema_holds(group, name):
     """Each default lives in its schema only: a group's yaml sets only what differs from it."""
     raw = OmegaConf.to_container(OmegaConf.load(f"{CONF_DIR}/{group}/{name}.yaml"))
@@ -52,6 +52,15 @@ def test_no_yaml_restates_a_default_its_schema_holds(group, name):
     defaults = _schema_defaults(SCHEMAS[group][name])
     restated = {k: v for k, v in _leaves(raw).items() if k in defaults and OmegaConf.create({"v": v}).v == defaults[k]}
     assert restated == {}, f"conf/{group}/{name}.yaml restates its schema's defaults {restated}"
+
+
+def test_eval_real_takes_its_policy_and_rollout_blocks_from_their_schemas():
+    raw = OmegaConf.load(f"{CONF_DIR}/eval_real.yaml")
+    assert "policy" not in raw and "rollout" not in raw
+    cfg = compose_config("eval_real", ["run_dir=x", "rollout.inference_s=measured", "policy.scheduler=unipc"])
+    assert cfg.rollout.latency_s == 0.0 and cfg.rollout.inference_s == "measured" and cfg.policy.scheduler == "unipc"
+    with pytest.raises(ConfigCompositionException, match="rollout.time_limt_s"):
+        compose_config("eval_real", ["run_dir=x", "rollout.time_limt_s=3"])
 
 
 def test_the_optimizer_recipes_set_what_the_schema_leaves_open_and_build_adamw():

@@ -15,13 +15,20 @@ from omegaconf import OmegaConf
 from diffusion_framework.eval import report
 from diffusion_framework.eval.ballot import SimBallot, TrialForVote
 from diffusion_framework.eval.evaluate import eval_task, evaluate_heldout, heldout_trials_of
-from diffusion_framework.eval.report import choose_best, write_report
+from diffusion_framework.eval.report import EvalInfo, choose_best, write_report
 from diffusion_framework.eval.sweep import (HELDOUT_SEED_OFFSET, CheckpointInfo, RolloutResult, find_checkpoints, plan,
                                              run_heldout, run_sweep, trial_seed)
 from diffusion_framework.eval.votes import VoteStore
 from diffusion_framework.eval.vpr import Rate, TrialOutcome, vpr_table
 
 PANEL = ["ann", "bob", "cy", "dee"]
+
+
+def _info(**changes) -> EvalInfo:
+    """An eval's description as evaluate() gives it to the report, with `changes`."""
+    return EvalInfo(**{"run_dir": "run", "task": "pick_place", "encoder": "resnet18", "denoiser": "transformer",
+                       "architecture": "Res18/TF", "n_demos": 40, "evaluators": PANEL, "ballot": "sim",
+                       "n_trials": 5, "policy": "EMA, ddim 10", **changes})
 REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
@@ -91,8 +98,7 @@ def test_report_files(tmp_path):
     ckpts = _ckpts(tmp_path, [50, 100])
     table = vpr_table(_outcomes({"epoch=0050": [(0, 4, 5), (1, 0, 5)], "epoch=0100": [(0, 5, 5), (1, 3, 5)]}))
     eval_dir = str(tmp_path / "run" / "eval")
-    info = {"run_dir": "run", "task": "pick_place", "architecture": "Res18/TF", "n_demos": 40,
-            "evaluators": PANEL, "ballot": "sim", "n_trials": 5, "policy": "EMA, ddim 10"}
+    info = _info()
     summary = write_report(eval_dir, table, ckpts, info)
     md = open(os.path.join(eval_dir, "report.md")).read()
     assert "| epoch=0050 | 50 | 4/5 = 0.80 [0.38, 0.96] | 0/5 = 0.00 [0.00, 0.43] | **4/10 = 0.40" in md
@@ -127,7 +133,7 @@ def test_report_gives_true_success_beside_the_vpr(tmp_path):
     table = vpr_table(_outcomes({"epoch=0050": [(0, 4, 5, 5), (1, 0, 1, 5)],
                                  "epoch=0100": [(0, 5, 5, 5), (1, 3, 3, 5)]}))
     eval_dir = str(tmp_path / "eval")
-    summary = write_report(eval_dir, table, ckpts, {"task": "pick_place", "n_trials": 5})
+    summary = write_report(eval_dir, table, ckpts, _info())
     md = open(os.path.join(eval_dir, "report.md")).read()
     assert "| case 0 | case 1 | all cases | true success (sim) |\n|---|---|---|---|---|---|" in md
     assert "| **4/10 = 0.40 [0.17, 0.69]** | 6/10 = 0.60 [0.31, 0.83] |" in md
@@ -156,7 +162,7 @@ def test_table1_gathers_runs(tmp_path, capsys):
     for i, (task, arch, demos, spec) in enumerate(runs):
         ckpt = [CheckpointInfo("e", _touch(root / f"r{i}" / "e.ckpt"), 1)]
         write_report(str(root / f"r{i}" / "eval"), vpr_table(_outcomes(spec)), ckpt,
-                     {"run_dir": f"r{i}", "task": task, "architecture": arch, "n_demos": demos})
+                     _info(run_dir=f"r{i}", task=task, architecture=arch, n_demos=demos))
     _touch(root / "other" / "summary.json", json.dumps({"something": "else"}))   # not ours: ignored
     assert report.main([str(root)]) == 0
     md = open(root / "table1.md").read()
@@ -263,7 +269,7 @@ def test_heldout_trials_reevaluate_the_chosen_checkpoint_on_new_seeds_and_resume
     # better than the chosen one's sweep figure, and still never a candidate for best.
     assert heldout.checkpoints == ["epoch=0002@heldout"] and table.checkpoints == ["epoch=0001", "epoch=0002"]
     assert (heldout.vpr("epoch=0002@heldout"), heldout.success("epoch=0002@heldout")) == (Rate(5, 6), Rate(6, 6))
-    summary = write_report(eval_dir, table, ckpts, {"task": "pick_place", "n_trials": 2}, heldout=heldout)
+    summary = write_report(eval_dir, table, ckpts, _info(n_trials=2), heldout=heldout)
     assert summary["best"]["checkpoint"] == "epoch=0002" and summary["best"]["positives"] == 3
     assert [c["checkpoint"] for c in summary["checkpoints"]] == ["epoch=0001", "epoch=0002"]
     h = summary["best_heldout"]
@@ -285,7 +291,7 @@ def test_heldout_trials_reevaluate_the_chosen_checkpoint_on_new_seeds_and_resume
     assert f"| all cases | {f(Rate(3, 4))} | {f(Rate(4, 4))} | {f(Rate(5, 6))} | {f(Rate(6, 6))} |" in section
     with pytest.raises(ValueError, match=r"expected exactly \['epoch=0001@heldout'\]"):
         write_report(eval_dir, vpr_table(_outcomes({"epoch=0001": [(0, 5, 5, 5)], "epoch=0002": [(0, 1, 1, 5)]})),
-                     ckpts, {}, heldout=heldout)
+                     ckpts, _info(), heldout=heldout)
 
 
 def test_case_seed_draws_other_layouts_and_is_refused_without_a_sim():

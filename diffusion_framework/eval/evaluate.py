@@ -9,13 +9,14 @@ from __future__ import annotations
 import functools
 import logging
 import os
+from dataclasses import dataclass
 from typing import Any, Callable, Mapping
 
 from omegaconf import DictConfig, OmegaConf
 
 from diffusion_framework.common.manifest import RunManifest, policy_file_path, read_manifest, run_dir_of
 from diffusion_framework.eval.ballot import make_ballot
-from diffusion_framework.eval.report import choose_best, heldout_markdown, markdown_table, write_report
+from diffusion_framework.eval.report import EvalInfo, choose_best, heldout_markdown, markdown_table, write_report
 from diffusion_framework.eval.rollout import RolloutConfig, StopKey, run_rollout
 from diffusion_framework.eval.sweep import (CheckpointInfo, RolloutResult, TrialSpec, find_checkpoints, planned_seeds,
                                              run_heldout, run_sweep)
@@ -126,22 +127,32 @@ def arrange_each_case(env) -> Callable[[TrialSpec], None]:
     return ready
 
 
-def rollout_config(cfg_rollout, task_time_limit_s: float, episodes_path: str | None, simulated: bool) -> RolloutConfig:
-    """`rollout.*` of eval_real.yaml as a RolloutConfig; `inference_s` only where time is simulated."""
-    inference_s = cfg_rollout.get("inference_s", 0.0)
-    if not simulated and inference_s not in (0, 0.0, None):
-        raise ValueError(f"rollout.inference_s={inference_s!r} charges inference time to the simulated clock; "
+def rollout_config(cfg_rollout, task_time_limit_s: float, episodes_path: str, simulated: bool) -> RolloutConfig:
+    """`rollout.*` of eval_real.yaml for this task's trials; `inference_s` only where time is simulated."""
+    rollout = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(RolloutConfig), cfg_rollout))
+    if not simulated and rollout.inference_s != 0:
+        raise ValueError(f"rollout.inference_s={rollout.inference_s!r} charges inference time to the simulated clock; "
                          "on hardware the policy's thinking takes real time anyway: leave it at 0")
-    return RolloutConfig(time_limit_s=float(cfg_rollout.time_limit_s or task_time_limit_s),
-                         latency_s=float(cfg_rollout.latency_s), episodes_path=episodes_path,
-                         actions_per_inference=cfg_rollout.get("actions_per_inference"),
-                         inference_s=inference_s if inference_s == "measured" else float(inference_s or 0.0))
+    return rollout.for_trials(task_time_limit_s, episodes_path)
 
 
 def optional_timing(rollout: RolloutConfig) -> dict[str, Any]:
     """Protocol entries only where they differ from the defaults (older eval dirs resume unchanged)."""
     return {k: v for k, v in (("actions_per_inference", rollout.actions_per_inference),
                               ("inference_s", rollout.inference_s)) if v not in (None, 0.0)}
+
+
+@dataclass
+class EvalPolicyConfig:
+    """eval_real.yaml's `policy.*`: the EMA weights (else the raw ones), the sampler (ddim | ddpm |
+    dpmsolver++ | unipc) and its steps, the precision (bf16: weights in bfloat16, fast on CPUs with
+    AMX; bench/inference.py --precision bf16) and the device."""
+
+    use_ema: bool = True
+    scheduler: str = "ddim"
+    num_inference_steps: int = 10
+    precision: str = "fp32"
+    device: str = "cpu"
 
 
 def load_for_eval(path: str, pcfg: DictConfig) -> tuple[Any, DictConfig]:
@@ -167,8 +178,8 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     task_cfg, layouts = eval_task(train_cfg.task, cfg.case_seed)
     evaluators = [str(e) for e in cfg.evaluators]
     pcfg = cfg.policy
-    episodes_path = os.path.join(eval_dir, "rollouts.zarr") if cfg.rollout.record_video else None
-    with make_env(cfg.env, task_cfg, replay_buffer_path=episodes_path) as env:
+    episodes_path = os.path.join(eval_dir, "rollouts.zarr")
+    with make_env(cfg.env, task_cfg, replay_buffer_path=episodes_path if cfg.rollout.record_video else None) as env:
         if layouts and not env.scene.simulated:
             raise ValueError(f"case_seed={layouts['case_seed']}: only the simulation (env=sim) draws layouts; "
                              "on hardware set case_seed=null")
@@ -196,13 +207,10 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
                                        seed=int(cfg.seed), **sweep)
             trials = [{"checkpoint": o.checkpoint, "case": o.case, "trial": o.trial,
                        **store.rollout(TrialKey(o.checkpoint, o.case, o.trial))} for o in store.outcomes()]
-    info = {"run_dir": str(cfg.run_dir), **description, "evaluators": evaluators,
-            "ballot": ballot.name, "n_trials": int(cfg.n_trials), "cases": cases,
-            "policy": f"{'EMA' if pcfg.use_ema else 'raw'} weights, {pcfg.scheduler} {pcfg.num_inference_steps} steps, "
-                      f"{pcfg.precision}",
-            "time_limit_s": rollout.time_limit_s,
-            **({"heldout_trials": heldout_trials} if heldout_trials else {}),
-            **({"layouts": layouts} if layouts else {})}
+    info = EvalInfo(run_dir=str(cfg.run_dir), **description, evaluators=evaluators, ballot=ballot.name,
+                    n_trials=int(cfg.n_trials), cases=cases, time_limit_s=rollout.time_limit_s,
+                    policy=f"{'EMA' if pcfg.use_ema else 'raw'} weights, {pcfg.scheduler} {pcfg.num_inference_steps} "
+                           f"steps, {pcfg.precision}", heldout_trials=heldout_trials, layouts=layouts)
     summary = write_report(eval_dir, table, checkpoints, info, heldout=heldout, trials=trials)
     best = summary["best"]
     log.info("VPR per checkpoint and case:\n%s\nbest: %s\nreport: %s", markdown_table(table, checkpoints),

@@ -19,6 +19,7 @@ import json
 import os
 import shutil
 import sys
+from dataclasses import asdict, dataclass, field
 from typing import Any, Mapping, Sequence
 
 from diffusion_framework.common.manifest import policy_file_path
@@ -28,6 +29,27 @@ from diffusion_framework.eval.vpr import Rate, VPRTable, wilson_interval
 
 SUMMARY_KIND = "vpr_eval_summary"
 TRUE_SUCCESS = "true success (sim)"
+
+
+@dataclass(frozen=True)
+class EvalInfo:
+    """What was evaluated and how: report.md's header and the top of summary.json. `layouts`: the
+    case_seed the cases were drawn from and training's, when they differ (sim)."""
+
+    run_dir: str
+    task: str
+    encoder: str
+    denoiser: str
+    architecture: str
+    n_demos: int
+    evaluators: list[str]
+    ballot: str
+    n_trials: int
+    policy: str
+    cases: list[int] = field(default_factory=list)
+    time_limit_s: float | None = None
+    heldout_trials: int = 0
+    layouts: dict | None = None
 
 
 def small_sample_note(n_per_case: int | None) -> str:
@@ -258,21 +280,19 @@ def plot_vpr(path: str, table: VPRTable, checkpoints: Sequence[CheckpointInfo], 
     plt.close(fig)
 
 
-def _header(table: VPRTable, info: Mapping[str, Any]) -> list[str]:
+def _header(table: VPRTable, info: EvalInfo) -> list[str]:
     """report.md's list of what was evaluated and how."""
-    evaluators = list(info.get("evaluators", []))
-    lines = [f"- run: `{info.get('run_dir', '?')}` ({info.get('architecture', '?')}, trained on "
-             f"{info.get('n_demos', '?')} demos)",
-             f"- evaluators ({len(evaluators)}): {', '.join(evaluators)}; ballot: {info.get('ballot', '?')}",
+    lines = [f"- run: `{info.run_dir}` ({info.architecture}, trained on {info.n_demos} demos)",
+             f"- evaluators ({len(info.evaluators)}): {', '.join(info.evaluators)}; ballot: {info.ballot}",
              "- rule: a trial is positive only if every evaluator votes positive; VPR = positive trials / trials"]
     if table.success_per_checkpoint:
         lines.append(f"- {TRUE_SUCCESS}: trials the task's success predicate judged successful / trials; "
                      "the VPR differs from it where the evaluators err")
-    layouts = info.get("layouts")
-    if layouts:
-        lines.append(f"- layouts: case_seed {layouts['case_seed']} (training used {layouts['training_case_seed']})")
-    return lines + [f"- trials per case: {info.get('n_trials', '?')}; policy: {info.get('policy', '?')}",
-                    f"- {small_sample_note(info.get('n_trials'))}"]
+    if info.layouts:
+        lines.append(f"- layouts: case_seed {info.layouts['case_seed']} "
+                     f"(training used {info.layouts['training_case_seed']})")
+    return lines + [f"- trials per case: {info.n_trials}; policy: {info.policy}",
+                    f"- {small_sample_note(info.n_trials)}"]
 
 
 def _best_line(best: Mapping[str, Any]) -> str:
@@ -285,7 +305,7 @@ def _best_line(best: Mapping[str, Any]) -> str:
 
 
 def write_report(eval_dir: str, table: VPRTable, checkpoints: Sequence[CheckpointInfo],
-                 info: Mapping[str, Any], heldout: VPRTable | None = None,
+                 info: EvalInfo, heldout: VPRTable | None = None,
                  trials: Sequence[Mapping[str, Any]] = ()) -> dict[str, Any]:
     """Write the eval dir's report files; returns the JSON summary (also saved).
 
@@ -297,7 +317,7 @@ def write_report(eval_dir: str, table: VPRTable, checkpoints: Sequence[Checkpoin
     os.makedirs(eval_dir, exist_ok=True)
     best = choose_best(table, checkpoints)
     chosen = _check_heldout(heldout, best) if heldout is not None else None
-    title = f"{info.get('task', '?')} {info.get('architecture', '')}: VPR per checkpoint".strip()
+    title = f"{info.task} {info.architecture}: VPR per checkpoint"
     write_csv(os.path.join(eval_dir, "vpr.csv"), _csv_rows(table, checkpoints))
     rows = trial_rows(trials)
     write_csv(os.path.join(eval_dir, "trials.csv"), rows)
@@ -317,7 +337,7 @@ def write_report(eval_dir: str, table: VPRTable, checkpoints: Sequence[Checkpoin
     lines += trials_markdown(rows)
     with open(os.path.join(eval_dir, "report.md"), "w") as f:
         f.write("\n".join(lines))
-    summary = {"kind": SUMMARY_KIND, **dict(info), "best": best,
+    summary = {"kind": SUMMARY_KIND, **asdict(info), "best": best,
                "overall": table.overall.as_dict() if table.overall else None,
                "overall_true_success": _success_dict(table.success_overall),
                "checkpoints": [{"checkpoint": c.name, "epoch": c.epoch, "path": c.path, **_figures(table, c.name)}

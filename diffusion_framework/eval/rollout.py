@@ -17,8 +17,8 @@ import os
 import select
 import sys
 import time
-from dataclasses import dataclass
-from typing import Any, Callable, Mapping
+from dataclasses import dataclass, replace
+from typing import Any, Callable, Mapping, Optional
 
 import numpy as np
 import torch
@@ -28,29 +28,31 @@ from diffusion_framework.eval.recording import CameraVideos, TrialRecorder
 from diffusion_framework.eval.sweep import RolloutResult
 
 
-@dataclass(frozen=True)
+@dataclass
 class RolloutConfig:
-    """How a trial runs: its time limit (env clock seconds) and the action latency.
+    """How a trial runs (eval_real.yaml's `rollout.*`).
 
-    ``episodes_path``: the replay buffer the env was built to save episodes into
-    (``make_env(..., replay_buffer_path=...)``); each trial is saved there as one episode at
-    the control rate, and (with a record dir) its camera videos are encoded tick by tick beside
-    it. None: no episode, no video.
+    ``time_limit_s``: env clock seconds (None: the task's). ``latency_s``: added to every action's
+    due time, obs_time + (k+1) / control_hz + env.latency.robot_action_s + this.
     ``actions_per_inference``: observe again once this many of a chunk's actions are due (the
     rest keep running while the policy thinks, until the next chunk replaces them); None: the
     whole chunk. ``inference_s`` (simulation only): simulated seconds each inference takes, during
     which the world and the queued actions run on: 0 (the clock stands still), a figure, or
-    "measured" (the policy's own wall time), so the sim shows what hardware would.
+    "measured" (the policy's own wall time); with env.latency.* and the cameras' latency_s the sim
+    shows what hardware would, dropped actions included. ``record_video``: every trial is saved as
+    one episode (at the control rate) of the replay buffer at ``episodes_path``, which evaluation
+    sets to <eval_dir>/rollouts.zarr, and its camera videos are encoded tick by tick beside it.
     """
 
-    time_limit_s: float
+    time_limit_s: Optional[float] = None
     latency_s: float = 0.0
-    episodes_path: str | None = None
-    actions_per_inference: int | None = None
-    inference_s: float | str = 0.0
+    actions_per_inference: Optional[int] = None
+    inference_s: Any = 0.0
+    record_video: bool = True
+    episodes_path: Optional[str] = None
 
     def __post_init__(self) -> None:
-        if not self.time_limit_s > 0:
+        if self.time_limit_s is not None and not self.time_limit_s > 0:
             raise ValueError(f"time_limit_s must be positive, got {self.time_limit_s}")
         if not np.isfinite(self.latency_s) or self.latency_s < 0:
             raise ValueError(f"latency_s must be a finite number >= 0, got {self.latency_s}")
@@ -59,6 +61,11 @@ class RolloutConfig:
         if self.inference_s != "measured" and not (isinstance(self.inference_s, (int, float))
                                                    and np.isfinite(self.inference_s) and self.inference_s >= 0):
             raise ValueError(f"inference_s must be 'measured' or a number of seconds >= 0, got {self.inference_s!r}")
+
+    def for_trials(self, task_time_limit_s: float, episodes_path: str | None) -> "RolloutConfig":
+        """This config with the task's time limit where it has none, and where episodes go (None: nowhere)."""
+        return replace(self, time_limit_s=self.time_limit_s or task_time_limit_s,
+                       episodes_path=episodes_path if self.record_video else None)
 
     def charged_inference_s(self, measured_s: float) -> float:
         """Simulated seconds to charge for one inference that took `measured_s` of wall time."""
@@ -121,6 +128,8 @@ def run_rollout(env, policy, shape_meta: Mapping[str, Any], case: int, cfg: Roll
                 seed: int, record_dir: str | None = None, episode_meta: Mapping[str, Any] | None = None,
                 should_stop: Callable[[], bool] | None = None) -> RolloutResult:
     """Run one trial of ``policy`` on ``env`` from ``case``; record it into ``record_dir``."""
+    if cfg.time_limit_s is None:
+        raise ValueError("run_rollout: the RolloutConfig has no time limit (RolloutConfig.for_trials gives the task's)")
     generator = torch.Generator(device=policy.device).manual_seed(int(seed))
     recorder = TrialRecorder(record_dir) if record_dir else None
     dt = float(env.control_period)
