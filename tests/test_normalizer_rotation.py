@@ -12,6 +12,7 @@ from diffusion_framework.common.rotation import (
     matrix_to_rotvec,
     pose9d_to_pose,
     pose_to_pose9d,
+    quat_to_rotvec,
     rot6d_to_rotvec,
     rotvec_to_matrix,
     rotvec_to_rot6d,
@@ -153,3 +154,19 @@ def test_pose9d_round_trip_and_shape_errors(rng):
         pose_to_pose9d(np.zeros((2, 7)))
     with pytest.raises(ValueError, match=r"rot6d must have shape"):
         rot6d_to_rotvec(torch.zeros(5))
+
+
+def test_one_rotation_on_the_numpy_path_agrees_with_the_batched_torch_path(rng):
+    """The control loop converts one rotation at a time without torch; both paths give one rotation."""
+    angles = np.r_[rng.uniform(0, np.pi, 200), 1e-9, 1e-5, np.pi - 1e-3, np.pi - 1e-6]
+    axes = rng.normal(size=(len(angles), 3))
+    rotvecs = axes / np.linalg.norm(axes, axis=1, keepdims=True) * angles[:, None]
+    batched = rotvec_to_matrix(torch.from_numpy(rotvecs)).numpy()
+    one_by_one = np.stack([rotvec_to_matrix(r) for r in rotvecs])
+    np.testing.assert_allclose(one_by_one, batched, atol=1e-12)
+    back = np.stack([matrix_to_rotvec(m) for m in one_by_one])
+    np.testing.assert_allclose(back, matrix_to_rotvec(torch.from_numpy(one_by_one)).numpy(), atol=1e-9)
+    np.testing.assert_allclose(back, rotvecs, atol=1e-9)
+    quats = np.c_[np.cos(angles / 2), np.sin(angles / 2)[:, None] * axes / np.linalg.norm(axes, axis=1, keepdims=True)]
+    np.testing.assert_allclose(np.stack([quat_to_rotvec(q) for q in quats]),
+                               quat_to_rotvec(torch.from_numpy(quats)).numpy(), atol=1e-9)
