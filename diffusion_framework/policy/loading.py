@@ -21,6 +21,7 @@ from diffusion_framework.common.checkpoint import CheckpointError, load_checkpoi
 from diffusion_framework.common.manifest import policy_file_path
 from diffusion_framework.policy.diffusion_policy import DiffusionPolicy
 
+
 def write_policy_file(path: str, policy: torch.nn.Module, config: dict[str, Any], weights: str) -> str:
     """Write `policy`'s state dict and `config` (JSON) to `path`, atomically; `weights` says which they are."""
     state = {k: v.detach().cpu().contiguous() for k, v in policy.state_dict().items()}
