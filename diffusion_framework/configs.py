@@ -15,6 +15,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 
 from diffusion_framework.env.cameras.rigs import OpenCVCameraRig, RealSenseCameraRig, SimCameraRig
 from diffusion_framework.env.config import RealEnvConfig, SimEnvConfig
+from diffusion_framework.env.robots.franka import FrankaConfig
 from diffusion_framework.env.robots.sim_robot import SimArm
 from diffusion_framework.env.teleop.keyboard import KeyboardTeleopConfig
 from diffusion_framework.env.teleop.scripted import ScriptedTeleopConfig
@@ -27,7 +28,7 @@ CONF_DIR = os.path.normpath(os.path.join(os.path.dirname(os.path.abspath(__file_
 
 SCHEMAS = {
     "env": {"sim": SimEnvConfig, "real": RealEnvConfig},
-    "robot": {"sim": SimArm},
+    "robot": {"sim": SimArm, "franka": FrankaConfig},
     "camera": {"sim": SimCameraRig, "opencv": OpenCVCameraRig, "realsense": RealSenseCameraRig},
     "teleop": {"scripted": ScriptedTeleopConfig, "keyboard": KeyboardTeleopConfig},
     "ballot": {"sim": SimBallotConfig, "terminal": TerminalBallotConfig},

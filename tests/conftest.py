@@ -26,3 +26,7 @@ def rng() -> np.random.Generator:
 @pytest.fixture
 def repo_root() -> str:
     return REPO_ROOT
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "franky_sim: end-to-end against a franky-sim server (skipped when it cannot start)")
