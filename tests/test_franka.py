@@ -57,11 +57,8 @@ class _Fake:
         fake = self
 
         class Future:
-            def __init__(self, done=True):
-                self.done = done
-
             def wait(self, timeout):
-                return self.done
+                return fake.hand_done
 
         class Robot:
             def __init__(self, host, **kw):
@@ -80,6 +77,8 @@ class _Fake:
                 return True
 
             def join_motion(self, timeout=None):
+                if fake.in_control:
+                    return True
                 raise RuntimeError("libfranka: Move command aborted: motion aborted by reflex! [cartesian_reflex]")
 
         class Gripper:
@@ -90,11 +89,11 @@ class _Fake:
 
             def move_async(self, width, speed):
                 fake.hand.append(("move", round(width, 4)))
-                return Future(done=fake.hand_done)
+                return Future()
 
             def grasp_async(self, width, speed, force, epsilon_inner, epsilon_outer):
                 fake.hand.append(("grasp", round(width, 4)))
-                return Future(done=fake.hand_done)
+                return Future()
 
         class Motion:
             def __init__(self, **kw):
@@ -134,12 +133,16 @@ def test_the_reference_streams_toward_the_target_by_its_time(fake_franky):
 def test_the_pwm_maps_onto_the_hand_and_a_busy_hand_is_not_waited_for(fake_franky):
     fake, robot = fake_franky
     pose = np.r_[0.5, 0.0, 0.4, DOWN]
-    robot.command(pose, 2000.0, time.time() + 0.1)  # closed: grasp at 0 m
-    robot.command(pose, 1500.0, time.time() + 0.1)  # half: grasp toward 4 cm (the fake hand is at 8)
+    for pwm in (2000.0, 1500.0, 2000.0):  # closed: grasp at 0 m; half: toward 4 cm (the fake hand is at 8)
+        robot.command(pose, pwm, time.time() + 0.1)
+        time.sleep(0.05)
     fake.hand_done = False
-    robot.command(pose, 2000.0, time.time() + 0.1)  # sent: the last one was done
-    robot.command(pose, 1000.0, time.time() + 0.1)  # hand busy: skipped, no waiting
+    robot.command(pose, 1000.0, time.time() + 0.1)  # hand busy: not waited for ...
+    time.sleep(0.05)
     assert fake.hand == [("grasp", 0.0), ("grasp", 0.04), ("grasp", 0.0)]
+    fake.hand_done = True
+    time.sleep(0.05)
+    assert fake.hand[-1] == ("move", 0.08)  # ... but sent by the streaming thread once it is free
 
 
 def test_a_reflex_is_recovered_and_reported_as_one_line(fake_franky):
@@ -151,3 +154,185 @@ def test_a_reflex_is_recovered_and_reported_as_one_line(fake_franky):
     assert "franka 10.0.0.2" in message and "reflex" in message and "errors recovered" in message
     assert "\n" not in message and fake.recovered == 2 and len(fake.moves) == 2  # connect, then the restart
     robot.command(np.r_[0.5, 0.0, 0.4, DOWN], 1000.0, time.time() + 0.1)  # controlling again
+
+
+# ---- end to end against franky-sim ------------------------------------------------------------
+@pytest.fixture(scope="module")
+def franky_sim():
+    """A franky-sim server (MuJoCo FR3 + hand, headless) on a loopback address of its own; its
+    hostname and a function returning the server's CPU seconds so far."""
+    pytest.importorskip("franky")
+    pytest.importorskip("franky_sim")
+    host = f"127.0.{os.getpid() % 250 + 1}.{np.random.default_rng().integers(2, 250)}"
+    cli = os.path.join(os.path.dirname(sys.executable), "franky-sim")
+    proc = subprocess.Popen([cli, "-s", "mujoco", "--hostname", host], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, env={**os.environ, "MUJOCO_GL": "osmesa"})
+    lines, deadline = [], time.time() + 60
+    while time.time() < deadline and proc.poll() is None:
+        lines.append(proc.stdout.readline())
+        if "Connect to the server" in lines[-1]:
+            break
+    if proc.poll() is not None or "Connect to the server" not in lines[-1]:
+        proc.kill()
+        pytest.skip(f"franky-sim did not start on {host}: {''.join(lines)[-500:]}")
+
+    def cpu_s() -> float:
+        fields = open(f"/proc/{proc.pid}/stat").read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+    yield host, cpu_s
+    proc.terminate()
+    proc.wait(timeout=10)
+
+
+def _franka_env(host: str, tmp_path, *overrides: str):
+    """env=franka on the simulated arm, two OpenCV cameras on a video file."""
+    video = str(tmp_path / "scene.avi")
+    writer = cv2.VideoWriter(video, cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (64, 48))
+    for k in range(300):
+        writer.write(np.full((48, 64, 3), k % 256, np.uint8))
+    writer.release()
+    cfg = compose_collect(["env=franka", f"env.robot.host={host}", "env.robot.realtime_kernel=false",
+                           "camera@env.cameras=opencv", f"env.cameras.sources.camera_0={video}",
+                           f"env.cameras.sources.camera_1={video}", "task.image_size=[32,32]", "operator=t",
+                           *overrides])
+    return make_env(cfg.env, cfg.task, replay_buffer_path=str(tmp_path / "episodes.zarr"))
+
+
+@pytest.mark.franky_sim
+def test_franky_sim_the_robot_contract(franky_sim):
+    """Connect; the state is finite and moves; a target 5 cm away is within 10 mm at its at_time
+    (and 4 mm 0.5 s later); the hand follows the PWM; stop holds the arm."""
+    host, cpu_s = franky_sim
+    robot = FrankaRobot(host=host, realtime_kernel=False)
+    robot.connect()
+    try:
+        start, cpu0, wall0, sim0 = robot.get_state(), cpu_s(), time.time(), robot._robot.state.time.to_sec()
+        assert np.all(np.isfinite(start.eef_pose)) and abs(start.timestamp - time.time()) < 0.1
+        target = start.eef_pose + [0.04, 0.02, -0.02, 0, 0, 0]
+        at_time = time.time() + 1.0
+        robot.command(target, 1000.0, at_time)
+        time.sleep(at_time - time.time())
+        at_due = robot.get_state().eef_pose
+        time.sleep(0.5)
+        settled = robot.get_state().eef_pose
+        error_mm = [1e3 * np.linalg.norm(p[:3] - target[:3]) for p in (at_due, settled)]
+        realtime = (robot._robot.state.time.to_sec() - sim0) / (time.time() - wall0)
+        print(f"tracking error at at_time {error_mm[0]:.1f} mm, 0.5 s later {error_mm[1]:.1f} mm, server CPU "
+              f"{(cpu_s() - cpu0) / (time.time() - wall0):.2f} cores, simulated s per wall s {realtime:.2f}")
+        if realtime < 0.7:  # the arm's 1 kHz loop is slower than the clock its targets are timed on
+            pytest.skip(f"franky-sim ran at {realtime:.2f}x real time (a loaded machine): too slow to time a target")
+        assert error_mm[0] < 10 and error_mm[1] < 4 and rotation_distance(settled[3:], target[3:]) < 0.02
+        for pwm, closure in ((2000.0, 1.0), (1500.0, 0.5), (1000.0, 0.0)):
+            robot.command(settled, pwm, time.time() + 0.1)
+            time.sleep(1.5)
+            assert robot.pwm.to_closure(robot.get_state().gripper_pwm) == pytest.approx(closure, abs=0.05)
+        robot.command(settled + [0.0, -0.05, 0.0, 0, 0, 0], 1000.0, time.time() + 1.0)
+        time.sleep(0.3)
+        robot.stop()
+        stopped = robot.get_state().eef_pose
+        time.sleep(0.8)
+        assert np.linalg.norm(robot.get_state().eef_pose[:3] - stopped[:3]) < 0.006  # no further toward the target
+    finally:
+        robot.close()
+
+
+class TargetStream(Teleop):
+    """Replays target offsets (from the pose at the first read) and gripper PWMs, one a tick; starts
+    recording at the first read and saves at the last."""
+
+    def __init__(self, offsets: np.ndarray, pwms: np.ndarray):
+        self.offsets, self.pwms, self.i, self.anchor = offsets, pwms, 0, None
+
+    def reset(self, seed=None):
+        self.i, self.anchor = 0, None
+
+    def read(self, robot_state):
+        if self.anchor is None:
+            self.anchor = robot_state.eef_pose.copy()
+        k = min(self.i, len(self.offsets) - 1)
+        events = {TeleopEvent.START} if self.i == 0 else {TeleopEvent.SAVE} if k == len(self.offsets) - 1 else set()
+        self.i += 1
+        return TeleopCommand(self.anchor + np.r_[self.offsets[k], 0, 0, 0], float(self.pwms[k]), frozenset(events))
+
+
+def _sweep(n: int = 20, step: float = 0.008) -> TargetStream:
+    """+y at 8 cm/s for n ticks, then holding for 10; the gripper closing half way."""
+    y = step * np.minimum(np.arange(n + 10), n)
+    return TargetStream(np.stack([np.zeros_like(y), y, np.zeros_like(y)], 1), np.linspace(1000, 1500, n + 10))
+
+
+def _collect_one(env, teleop: Teleop):
+    """One episode through collect() with `teleop`; the saved episode."""
+    summary = collect(env, teleop, 1, "alice", progress=False)
+    assert summary.saved == 1, summary.as_dict()
+    with ReplayBuffer.open(env._replay_buffer.path) as rb:
+        return rb.get_episode(0), rb.episode_meta(0)
+
+
+@pytest.mark.franky_sim
+def test_franky_sim_collecting_an_episode_through_robot_env(franky_sim, tmp_path):
+    """collect() homes the arm, records the replayed stream at 10 Hz; the saved actions are the
+    stream and the saved states follow it (2-4 ticks behind: the due time is 0.2 s ahead)."""
+    host, _ = franky_sim
+    with _franka_env(host, tmp_path) as env:
+        episode, meta = _collect_one(env, _sweep())
+    actions, states = episode["action"], episode["robot_eef_pose"]
+    np.testing.assert_allclose(actions[0, :3], [0.5, 0.0, 0.4], atol=0.006)  # started at env.home.pose
+    assert len(actions) == 30 and meta["action_counts"]["dropped_stale"] == 0
+    np.testing.assert_allclose(np.diff(actions[:21, 1]), 0.008, atol=1e-5)
+    moved = states[-1, 1] - states[0, 1]
+    assert 0.15 < moved < 0.17, moved  # the 16 cm sweep
+    ys, sent = states[4:21, 1], actions[:21, 1]
+    behind, ahead = sent[:17] - ys, ys - sent[4:21]  # between the actions 4 and 0 ticks earlier
+    print(f"states trail the actions by up to {1e3 * behind.max():.1f} mm beyond 4 ticks")
+    assert behind.max() < 0.006 and ahead.max() < 0.006
+    assert abs(np.median(np.diff(episode["timestamp"])) - 0.1) < 0.01
+
+
+class ChunkPolicy:
+    """A stand-in policy: from the last observed pose, 8 actions 5 mm apart in +x, gripper open."""
+
+    n_obs_steps, device = 2, "cpu"
+
+    def __init__(self):
+        self.calls = 0
+
+    def predict_action(self, batch, generator=None):
+        import torch
+
+        self.calls += 1
+        state = batch["state"][0, -1].numpy().astype(np.float64)
+        chunk = np.tile(state, (8, 1))
+        chunk[:, 0] += 0.005 * np.arange(1, 9)
+        chunk[:, 6] = 1000.0
+        return {"action": torch.from_numpy(chunk[None]).float()}
+
+
+@pytest.mark.franky_sim
+def test_franky_sim_a_policy_rollout_drives_the_arm(franky_sim, tmp_path):
+    """eval's run_rollout on env=franka: chunks arrive and run, few actions go stale, the arm follows
+    them and holds still once the last one is due."""
+    from diffusion_framework.eval.rollout import RolloutConfig, run_rollout
+
+    host, _ = franky_sim
+    shape_meta = {"obs": {"state": {"type": "low_dim", "keys": ["robot_eef_pose", "robot_gripper_pwm"],
+                                    "shape": [7]}}, "action": {"shape": [7]}}
+    policy = ChunkPolicy()
+    with _franka_env(host, tmp_path) as env:
+        env.home()
+        start = env.robot_state().eef_pose
+        result = run_rollout(env, policy, shape_meta, 0, RolloutConfig(time_limit_s=3.0, actions_per_inference=4,
+                                                                       record_video=False), seed=0)
+        time.sleep(0.5)  # the last action sent is due 0.2 s after the rollout
+        end = env.robot.get_state().eef_pose
+        time.sleep(0.5)
+        assert np.linalg.norm(env.robot.get_state().eef_pose[:3] - end[:3]) < 0.002  # holds there
+    counts = result.summary
+    print(f"rollout: {policy.calls} chunks, {counts}")
+    assert policy.calls >= 5 and counts["executed"] >= 20
+    # at most each chunk's first action: due one period after its observation, which the cameras'
+    # 0.1 s latency_s makes a period old when the chunk arrives
+    assert counts["dropped_stale"] <= policy.calls
+    assert end[0] - start[0] > 0.05  # about 5 mm a tick for 3 s, less the lag
+    assert not env.robot._robot  # closed: the controller ramped down and released

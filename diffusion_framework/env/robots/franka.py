@@ -127,6 +127,7 @@ class FrankaRobot(Robot):
         self._franky = self._robot = self._gripper = self._motion = self._grip_future = None
         self._segment: Segment | None = None
         self._grip_sent: float | None = None
+        self._grip_want: float | None = None
         self._lock = threading.Lock()
         self._closing = threading.Event()
         self._streamer: threading.Thread | None = None
@@ -167,7 +168,8 @@ class FrankaRobot(Robot):
         self._motion, self._segment = motion, Segment.hold(pose, time.time())
 
     def _stream(self) -> None:
-        """Publish the reference every 1 / stream_hz s until close()."""
+        """Publish the reference every 1 / stream_hz s, and hand the hand its newest width once it is free,
+        until close()."""
         franky, period = self._franky, 1.0 / self.config.stream_hz
         next_t = time.time()
         while not self._closing.is_set():
@@ -175,6 +177,7 @@ class FrankaRobot(Robot):
                 pose, linear, angular = self._segment.sample(time.time())
                 self._motion.set_reference(franky.CartesianReference(
                     target=pose_to_affine(franky, pose), target_twist=franky.Twist(linear, angular)))
+            self._grip()
             next_t = max(next_t + period, time.time())
             self._closing.wait(next_t - time.time())
 
@@ -213,13 +216,14 @@ class FrankaRobot(Robot):
         with self._lock:
             self._segment = self._segment.retarget(target, time.time(), float(at_time), self._max_m_s,
                                                    self._max_rad_s)
-        self._grip((1.0 - self.pwm.to_closure(gripper_pwm)) * self._gripper.max_width)
+        self._grip_want = (1.0 - self.pwm.to_closure(gripper_pwm)) * self._gripper.max_width  # the streamer sends it
 
-    def _grip(self, width: float) -> None:
-        """Head for `width` (m) unless the hand is there or still busy with its last command: opening
-        moves, closing grasps (holding with the configured force whatever it closes on)."""
-        cfg = self.config
-        if self._grip_future is not None and not self._grip_future.wait(0.0):
+    def _grip(self) -> None:
+        """Head for the commanded width (m) unless the hand is there or still busy with its last
+        command (never waits for it): opening moves, closing grasps (holding with the configured
+        force whatever it closes on)."""
+        cfg, width = self.config, self._grip_want
+        if width is None or (self._grip_future is not None and not self._grip_future.wait(0.0)):
             return
         if self._grip_sent is not None and abs(width - self._grip_sent) < cfg.gripper_deadband_m:
             return
