@@ -16,8 +16,10 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 from diffusion_framework.env.cameras.rigs import OpenCVCameraRig, RealSenseCameraRig, SimCameraRig
 from diffusion_framework.env.config import RealEnvConfig, SimEnvConfig
 from diffusion_framework.env.robots.sim_robot import SimArm
+from diffusion_framework.env.robots.ur import URArm
 from diffusion_framework.env.teleop.keyboard import KeyboardTeleopConfig
 from diffusion_framework.env.teleop.scripted import ScriptedTeleopConfig
+from diffusion_framework.env.teleop.spacemouse import SpaceMouseTeleopConfig
 from diffusion_framework.eval.ballot import SimBallotConfig, TerminalBallotConfig
 from diffusion_framework.eval.evaluate import EvalPolicyConfig
 from diffusion_framework.eval.rollout import RolloutConfig
@@ -27,9 +29,10 @@ CONF_DIR = os.path.normpath(os.path.join(os.path.dirname(os.path.abspath(__file_
 
 SCHEMAS = {
     "env": {"sim": SimEnvConfig, "real": RealEnvConfig},
-    "robot": {"sim": SimArm},
+    "robot": {"sim": SimArm, "ur": URArm},
     "camera": {"sim": SimCameraRig, "opencv": OpenCVCameraRig, "realsense": RealSenseCameraRig},
-    "teleop": {"scripted": ScriptedTeleopConfig, "keyboard": KeyboardTeleopConfig},
+    "teleop": {"scripted": ScriptedTeleopConfig, "keyboard": KeyboardTeleopConfig,
+               "spacemouse": SpaceMouseTeleopConfig},
     "ballot": {"sim": SimBallotConfig, "terminal": TerminalBallotConfig},
     "optimizer": {"adamw": AdamWRecipeConfig},
     "eval": {"policy": EvalPolicyConfig, "rollout": RolloutConfig},

@@ -4,6 +4,7 @@
 # Every knob and its default: diffusion_framework/env/config.py (RealEnvConfig, EnvSettings).
 defaults:
   - /schema/env/real@_here_
+  - /robot@robot: null               # or robot@env.robot=ur on the command line (conf/robot/ur.yaml)
   - /camera@cameras: realsense        # or: /camera@cameras: opencv
   - _self_
   - optional latency: measured        # conf/env/latency/measured.yaml, written by python -m diffusion_framework.env.calibrate

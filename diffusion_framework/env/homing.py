@@ -34,13 +34,21 @@ class HomeConfig:
                 and rotation_distance(pose[ROTATION], home[ROTATION]) <= self.tolerance_rad)
 
 
+def pose_between(start: np.ndarray, goal: np.ndarray, s: float) -> np.ndarray:
+    """The pose a fraction `s` of the way from `start` to `goal`: on the straight line, the rotation
+    turning about one axis."""
+    start, goal = np.asarray(start, float), np.asarray(goal, float)
+    r0 = rotvec_to_matrix(start[ROTATION])
+    turn = matrix_to_rotvec(rotvec_to_matrix(goal[ROTATION]) @ r0.T)
+    return np.concatenate([start[POSITION] + s * (goal[POSITION] - start[POSITION]),
+                           matrix_to_rotvec(rotvec_to_matrix(s * turn) @ r0)])
+
+
 def homing_path(start: np.ndarray, goal: np.ndarray, step_m: float, step_rad: float) -> list[np.ndarray]:
     """Poses from `start` (exclusive) to `goal` (inclusive) on a straight line, the rotation turning
     about one axis, no step longer than `step_m` metres or `step_rad` radians."""
     start, goal = np.asarray(start, float), np.asarray(goal, float)
-    r0 = rotvec_to_matrix(start[ROTATION])
-    turn = matrix_to_rotvec(rotvec_to_matrix(goal[ROTATION]) @ r0.T)
+    turn = matrix_to_rotvec(rotvec_to_matrix(goal[ROTATION]) @ rotvec_to_matrix(start[ROTATION]).T)
     move = goal[POSITION] - start[POSITION]
     n = max(1, math.ceil(max(np.linalg.norm(move) / step_m, np.linalg.norm(turn) / step_rad)))
-    return [np.concatenate([start[POSITION] + s * move, matrix_to_rotvec(rotvec_to_matrix(s * turn) @ r0)])
-            for s in np.arange(1, n + 1) / n]
+    return [pose_between(start, goal, s) for s in np.arange(1, n + 1) / n]

@@ -62,3 +62,13 @@ class Robot(ABC):
 
     @abstractmethod
     def close(self) -> None: ...
+
+
+def finite_command(target_pose, gripper_pwm) -> tuple[np.ndarray, float]:
+    """`command`'s arguments as a float64 (6,) pose and a float, or ValueError if either is non-finite
+    or the pose is not (6,): an adapter never hands its arm NaN or inf."""
+    pose, pwm = np.array(target_pose, np.float64).reshape(-1), float(gripper_pwm)
+    if pose.shape != (6,) or not (np.all(np.isfinite(pose)) and np.isfinite(pwm)):
+        raise ValueError(f"robot command refused: target_pose {pose.tolist()} (need 6 finite numbers), "
+                         f"gripper_pwm {pwm}")
+    return pose, pwm
