@@ -10,7 +10,7 @@ from diffusion_framework.common.clock import SimClock, WallClock
 from diffusion_framework.configs import CONF_DIR, compose_config
 from diffusion_framework.env import RobotEnv, TaskInfo
 from diffusion_framework.env.config import EnvSettings
-from diffusion_framework.env.robots.base import GripperPWM, Robot, RobotState
+from diffusion_framework.env.robots.base import GripperPWM, Robot, RobotState, finite_command
 
 def compose_collect(overrides: list[str]):
     """The collect.py config as a user would compose it from the command line."""
@@ -71,9 +71,10 @@ class FakeArm(Robot):
     def command(self, target_pose, gripper_pwm, at_time) -> None:
         if self.fail_on_command:
             raise ConnectionError("robot cable unplugged")
-        self.commands.append((np.asarray(target_pose, float).copy(), float(gripper_pwm), float(at_time)))
+        target_pose, gripper_pwm = finite_command(target_pose, gripper_pwm)
+        self.commands.append((target_pose.copy(), gripper_pwm, float(at_time)))
         self.sent_at.append(self.time.now())
-        self.pose, self.gripper = np.asarray(target_pose, float).copy(), float(gripper_pwm)
+        self.pose, self.gripper = target_pose.copy(), gripper_pwm
 
     def stop(self) -> None:
         self.stops += 1

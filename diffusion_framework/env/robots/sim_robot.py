@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from diffusion_framework.data.contract import POSITION, ROTATION
-from diffusion_framework.env.robots.base import GripperPWM, Robot, RobotState
+from diffusion_framework.env.robots.base import GripperPWM, Robot, RobotState, finite_command
 from diffusion_framework.sim.scene import FINGER_TRAVEL, PHYSICS_TIMESTEP
 from diffusion_framework.sim.simulation import Simulation
 
@@ -73,7 +73,7 @@ class SimRobot(Robot):
         return RobotState(now, old.eef_pose, old.gripper_pwm)
 
     def command(self, target_pose: np.ndarray, gripper_pwm: float, at_time: float) -> None:
-        target_pose = np.asarray(target_pose, float).copy()
+        target_pose, gripper_pwm = finite_command(target_pose, gripper_pwm)
         if self.command_latency_s == 0:
             self._apply(target_pose, gripper_pwm, at_time)
             return
