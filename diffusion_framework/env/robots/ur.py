@@ -154,10 +154,13 @@ class URRobot(Robot):
             self._thread.join(timeout=1.0)
         self.stop()
         with self._lock:
-            self._control.stopScript()
-            for interface in (self._control, self._receive, self._io):
-                if interface is not None:
-                    interface.disconnect()
+            try:
+                self._control.stopScript()
+                for interface in (self._control, self._receive, self._io):
+                    if interface is not None:
+                        interface.disconnect()
+            except Exception as err:  # noqa: BLE001 - a dead link is closed already
+                log.warning("robot=ur at %s: disconnecting failed: %r", self.host, err)
             self._control = self._receive = self._io = None
 
 

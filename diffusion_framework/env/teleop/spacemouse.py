@@ -52,8 +52,10 @@ def open_spacemouse(device: str | None):
 
 
 class SpaceMouseReader:
-    """Reads the device on a thread of its own as fast as reports come (a report read per control
-    tick lags behind the device's queue), keeping the newest axes and every button edge. A failed
+    """Reads the device on a thread of its own as fast as reports come, keeping the newest axes and
+    every button edge. pyspacemouse's read() handles at most one HID report per call and, opened
+    non-blocking, returns at once when none is pending: one read per control tick would fall ever
+    further behind the device's queue (translation and rotation come in separate reports). A failed
     read is retried; reads failing for `disconnect_s` end the thread with an error `snapshot` raises."""
 
     def __init__(self, device, disconnect_s: float, idle_s: float = 0.001):
@@ -67,7 +69,7 @@ class SpaceMouseReader:
         self._thread.start()
 
     def _loop(self) -> None:
-        seen_t, buttons, failing_since = None, [], None
+        seen_t, buttons, failing_since = -1.0, [], None  # -1: SpaceMouseState.t before any report
         while not self._stop.is_set():
             try:
                 state = self.device.read()
