@@ -17,6 +17,7 @@ from diffusion_framework.env.cameras.rigs import OpenCVCameraRig, RealSenseCamer
 from diffusion_framework.env.config import RealEnvConfig, SimEnvConfig
 from diffusion_framework.env.robots.sim_robot import SimArm
 from diffusion_framework.env.teleop.keyboard import KeyboardTeleopConfig
+from diffusion_framework.env.teleop.quest import QuestTeleopConfig
 from diffusion_framework.env.teleop.scripted import ScriptedTeleopConfig
 from diffusion_framework.eval.ballot import SimBallotConfig, TerminalBallotConfig
 from diffusion_framework.eval.evaluate import EvalPolicyConfig
@@ -29,7 +30,8 @@ SCHEMAS = {
     "env": {"sim": SimEnvConfig, "real": RealEnvConfig},
     "robot": {"sim": SimArm},
     "camera": {"sim": SimCameraRig, "opencv": OpenCVCameraRig, "realsense": RealSenseCameraRig},
-    "teleop": {"scripted": ScriptedTeleopConfig, "keyboard": KeyboardTeleopConfig},
+    "teleop": {"scripted": ScriptedTeleopConfig, "keyboard": KeyboardTeleopConfig,
+               "quest": QuestTeleopConfig},
     "ballot": {"sim": SimBallotConfig, "terminal": TerminalBallotConfig},
     "optimizer": {"adamw": AdamWRecipeConfig},
     "eval": {"policy": EvalPolicyConfig, "rollout": RolloutConfig},

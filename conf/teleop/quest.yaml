@@ -1,0 +1,8 @@
+# A Meta Quest controller through the oculus_reader app (README: "Meta Quest teleoperation").
+# Move: the arm follows; B held: clutch; trigger: gripper; A: start, again: save; joystick click: discard.
+# teleop.source=adb (live; teleop.serial / teleop.address=IP:5555) or a capture file (replayed).
+# Knobs and defaults: diffusion_framework/env/teleop/quest.py (QuestTeleopConfig).
+defaults:
+  - /schema/teleop/quest@_here_
+  - _self_
+  - optional quest_calibration: default   # conf/teleop/quest_calibration/default.yaml, or teleop/quest_calibration=RIG

@@ -1,0 +1,342 @@
+"""teleop=quest: the oculus_reader logcat stream replayed from captures generated here (exact poses and
+buttons), the live adb path with adbutils faked at its API, calibration, collect.py end to end."""
+import logging
+import os
+import shutil
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+from hydra.utils import instantiate
+
+from diffusion_framework.common.rotation import matrix_to_rotvec, rotation_distance, rotvec_to_matrix
+from diffusion_framework.configs import CONF_DIR, compose_config
+from diffusion_framework.data.replay_buffer import ReplayBuffer
+from diffusion_framework.env.robots.base import GripperPWM, RobotState
+from diffusion_framework.env.teleop import quest, quest_stream
+from diffusion_framework.env.teleop.base import TeleopEvent
+from diffusion_framework.env.teleop.quest import QuestTeleopConfig
+from diffusion_framework.env.teleop.quest_stream import MalformedLine, parse_line, replay_lines
+
+PWM = GripperPWM(1000, 2000)
+T0 = 1_700_000_000.0
+DT = 0.02  # 50 Hz frames
+ROBOT = np.array([0.1, -0.05, 0.2, 3.0, 0.1, 0.0])
+R_HB = rotvec_to_matrix(np.array([0.3, -0.5, 1.2]))  # a non-trivial headset-to-base rotation
+
+
+def transform(pos, rotvec=(0.0, 0.0, 0.0)) -> np.ndarray:
+    m = np.eye(4)
+    m[:3, :3], m[:3, 3] = rotvec_to_matrix(np.asarray(rotvec, float)), pos
+    return m
+
+
+def message(pose: np.ndarray | None, pressed=(), trigger=0.0, left: np.ndarray | None = None) -> str:
+    """One frame as the oculus_reader APK logs it: transforms `l:`/`r:` (16 numbers, row-major) & buttons."""
+    parts = [f"{k}:" + " ".join(f"{v:.6f}" for v in m.ravel()) for k, m in (("l", left), ("r", pose)) if m is not None]
+    buttons = ["R", *pressed, "rightJS 0.000000 0.000000", f"rightTrig {trigger:.6f}", "rightGrip 0.000000"]
+    return "|".join(parts) + "&" + ",".join(buttons)
+
+
+def line(t: float, text: str) -> str:
+    """A `logcat -v epoch` line of the app's tag."""
+    return f"{T0 + t:14.3f}  4321  4350 I wE9ryARX: {text}\n"
+
+
+def frames(t0: float, t1: float, pose, **kw) -> list[str]:
+    return [line(t, message(pose, **kw)) for t in np.arange(t0, t1 - 1e-9, DT)]
+
+
+def write(tmp_path, lines, name="capture.txt") -> str:
+    path = str(tmp_path / name)
+    with open(path, "w") as f:
+        f.write("--------- beginning of main\n")
+        f.writelines(lines)
+    return path
+
+
+def teleop(source: str, **kw):
+    """QuestTeleop as teleop=quest builds it, its config's defaults, `kw` changed."""
+    return instantiate(QuestTeleopConfig(source=source, **kw), _partial_=True)(pwm=PWM, control_period=0.1)
+
+
+def state(pose=ROBOT) -> RobotState:
+    return RobotState(0.0, np.asarray(pose, float), 1234.0)
+
+
+def read_at(tele, start: float, t: float, pose=ROBOT):
+    """Read `tele` at `t` s into its replay (which began at `start`)."""
+    time.sleep(max(0.0, start + t - time.monotonic()))
+    return tele.read(state(pose))
+
+
+def test_lines_parse_as_the_app_writes_them_and_malformed_ones_raise():
+    pose, left = transform([0.1, 0.2, 0.3], [0, 0.2, 0]), transform([-0.1, 0, 0])
+    sample = parse_line(line(0.5, message(pose, ("A", "RJ"), 0.7, left=left)))
+    assert sample.time == pytest.approx(T0 + 0.5)
+    np.testing.assert_allclose(sample.poses["r"], pose, atol=1e-6)
+    np.testing.assert_allclose(sample.poses["l"], left, atol=1e-6)
+    assert sample.pressed == {"A", "RJ"} and sample.analog["rightTrig"] == (0.7,)
+    assert sample.analog["rightJS"] == (0.0, 0.0)
+    assert parse_line("1700000000.000  1  2 I ActivityManager: r:1 2 3&R\n") is None
+    good = line(0.0, message(pose))
+    for bad in (good[:60], good.replace("0.300000 ", ""), good.replace("0.300000", "nan"),
+                good.replace("&", ""), "garbage wE9ryARX: r:1&R\n"):
+        with pytest.raises(MalformedLine):
+            parse_line(bad)
+
+
+def test_replay_keeps_the_captures_timing(tmp_path):
+    path = write(tmp_path, frames(0.0, 0.52, transform([0, 0, 0])))  # 26 frames over 0.5 s
+    start = time.monotonic()
+    assert len([x for x in replay_lines(path, threading.Event()) if "wE9ryARX" in x]) == 26
+    assert 0.45 <= time.monotonic() - start < 0.8
+
+
+def test_replayed_motion_maps_onto_the_arm_through_the_clutch_buttons_and_trigger(tmp_path):
+    """Segments of 0.2 s, each read in its middle: rest, a move (A: start), B held while the controller
+    is carried away, released (no jump), a move from there (A: save), a jump (clipped)."""
+    c0, d1, d2 = np.array([0.2, 1.0, -0.3]), np.array([0.02, -0.01, 0.015]), np.array([0.0, 0.02, 0.0])
+    away = c0 + d1 + [0.3, 0.2, 0.0]
+    segments = [(transform(c0), dict(trigger=0.0)),
+                (transform(c0 + d1, [0, 0.1, 0]), dict(pressed=("A",), trigger=0.5)),
+                (transform(away, [0, 0.1, 0]), dict(pressed=("B",), trigger=0.95)),
+                (transform(away, [0, 0.1, 0]), dict(trigger=0.95)),
+                (transform(away + d2, [0, 0.1, 0]), dict(pressed=("A",), trigger=0.95)),
+                (transform(away + d2 + [0.5, 0, 0], [0, 0.1, 1.0]), dict(trigger=0.95))]
+    lines = [x for k, (pose, kw) in enumerate(segments) for x in frames(0.2 * k, 0.2 * (k + 1), pose, **kw)]
+    tele = teleop(write(tmp_path, lines), headset_to_base=R_HB.tolist(), translation_scale=0.5)
+    tele.start()
+    start = time.monotonic()
+    try:
+        cmds = [read_at(tele, start, 0.2 * k + 0.1) for k in range(3)]
+        held = cmds[1].target_pose
+        cmds += [read_at(tele, start, 0.2 * k + 0.1, held) for k in range(3, 6)]
+    finally:
+        tele.stop()
+    np.testing.assert_allclose(cmds[0].target_pose, ROBOT, atol=1e-9)
+    np.testing.assert_allclose(held[:3], ROBOT[:3] + 0.5 * R_HB @ d1, atol=1e-6)
+    expected_rot = R_HB @ rotvec_to_matrix([0, 0.1, 0]) @ R_HB.T @ rotvec_to_matrix(ROBOT[3:])
+    assert rotation_distance(held[3:], matrix_to_rotvec(expected_rot)) < 1e-5  # composed, in base axes
+    assert [c.events for c in cmds] == [set(), {TeleopEvent.START}, set(), set(), {TeleopEvent.SAVE}, set()]
+    assert [c.gripper_pwm for c in cmds[:3]] == [1000.0, pytest.approx(1500.0), 2000.0]
+    assert cmds[2].target_pose is None  # clutch: the arm holds while the controller is carried away
+    np.testing.assert_allclose(cmds[3].target_pose, held, atol=1e-9)  # re-anchored: no jump
+    np.testing.assert_allclose(cmds[4].target_pose[:3], held[:3] + 0.5 * R_HB @ d2, atol=1e-6)
+    step = cmds[5].target_pose - cmds[4].target_pose
+    assert np.linalg.norm(step[:3]) == pytest.approx(0.03)  # clipped to max_step_m
+    assert rotation_distance(cmds[5].target_pose[3:], cmds[4].target_pose[3:]) == pytest.approx(0.2)
+
+
+def test_discard_malformed_lines_a_gap_and_the_end_of_the_stream(tmp_path, caplog):
+    pose = transform([0.0, 1.0, 0.0])
+    good = line(0.1, message(pose))
+    bad = [good[:70] + "\n", good.replace("0.000000 ", "", 1), good.replace("1.000000", "nan", 1),
+           line(0.1, "r:1 0 0&")]  # truncated, 15 numbers, NaN, a short transform
+    lines = frames(0.0, 0.1, pose) + bad + frames(0.1, 0.2, pose, pressed=("RJ",)) + frames(0.6, 0.8, pose)
+    tele = teleop(write(tmp_path, lines))
+    tele.start()
+    start = time.monotonic()
+    caplog.set_level(logging.WARNING)
+    try:
+        first = read_at(tele, start, 0.15)
+        gap = [read_at(tele, start, t) for t in (0.45, 0.5, 0.55)]
+        back = read_at(tele, start, 0.7, pose=ROBOT + [0.01, 0, 0, 0, 0, 0])
+        told = sum("no controller data" in r.message for r in caplog.records)
+        with pytest.raises(RuntimeError, match="replay of .* ended"):
+            for t in (1.0, 1.1):
+                read_at(tele, start, t)
+    finally:
+        tele.stop()
+    assert first.events == {TeleopEvent.DISCARD} and first.target_pose is not None
+    assert all(c.target_pose is None for c in gap)
+    assert told == 1  # told once
+    np.testing.assert_allclose(back.target_pose, ROBOT + [0.01, 0, 0, 0, 0, 0], atol=1e-9)  # from where it is
+    assert tele.reader.malformed == 4
+
+
+def test_a_missing_replay_file_names_itself(tmp_path):
+    with pytest.raises(RuntimeError, match="cannot read the replay file .*nope.txt"):
+        teleop(str(tmp_path / "nope.txt")).start()
+
+
+class FakeConnection:
+    """adbutils' streaming shell connection: `recv` hands out the capture in odd-sized chunks, then EOF."""
+
+    def __init__(self, data: bytes):
+        self.chunks = [data[i:i + 333] for i in range(0, len(data), 333)]
+        self.conn = self  # the socket, for settimeout
+        self.closed = False
+
+    def settimeout(self, t):
+        pass
+
+    def recv(self, n):
+        time.sleep(0.02)
+        return self.chunks.pop(0) if self.chunks else b""
+
+    def close(self):
+        self.closed = True
+
+
+class FakeClient:
+    """adbutils.AdbClient: `list()` of (serial, state), `connect`, `device(serial).shell(...)`."""
+
+    devices: dict = {}
+    data = b""
+    commands: list = []
+
+    def connect(self, addr, timeout=None):
+        FakeClient.devices = {addr: "device"}
+
+    def list(self):
+        import types
+
+        return [types.SimpleNamespace(serial=s, state=st) for s, st in FakeClient.devices.items()]
+
+    def device(self, serial):
+        return self
+
+    def shell(self, cmd, stream=False):
+        FakeClient.commands.append(cmd)
+        if stream:
+            return FakeConnection(FakeClient.data)
+        return "package:com.rail.oculus.teleop" if cmd.startswith("pm list") else ""
+
+
+@pytest.fixture
+def fake_adb(monkeypatch):
+    import adbutils
+
+    monkeypatch.setattr(adbutils, "AdbClient", FakeClient)
+    FakeClient.devices, FakeClient.commands = {"1WMHH000X00000": "device"}, []
+    return FakeClient
+
+
+def test_live_adb_stream_drives_the_arm_and_its_end_raises(fake_adb):
+    fake_adb.data = "".join(frames(0.0, 0.2, transform([0.0, 1.0, 0.0]), trigger=0.95)).encode()
+    tele = teleop("adb", serial="1WMHH000X00000")
+    tele.start()
+    try:
+        time.sleep(0.1)
+        cmd = tele.read(state())
+        np.testing.assert_allclose(cmd.target_pose, ROBOT, atol=1e-9)
+        assert cmd.gripper_pwm == 2000.0
+        with pytest.raises(RuntimeError, match="adb logcat stream ended"):
+            for _ in range(100):
+                time.sleep(0.02)
+                tele.read(state())
+    finally:
+        tele.stop()
+    assert any(c.startswith("am start -n com.rail.oculus.teleop/") for c in fake_adb.commands)
+    assert any(c.startswith("logcat -v epoch wE9ryARX") for c in fake_adb.commands)
+
+
+def test_wifi_address_is_connected(fake_adb):
+    fake_adb.devices, fake_adb.data = {}, line(0.0, message(transform([0, 0, 0]))).encode()
+    tele = teleop("adb", address="192.168.1.20:5555")
+    tele.start()
+    tele.stop()
+    assert fake_adb.devices == {"192.168.1.20:5555": "device"}
+
+
+@pytest.mark.parametrize("devices, kw, message_", [
+    ({}, {}, "no adb device; connect the Quest by USB"),
+    ({"1WMHH000X00000": "unauthorized"}, {}, "unauthorised; put the headset on and allow USB debugging"),
+    ({"a": "device", "b": "device"}, {}, "several adb devices .*set teleop.serial"),
+    ({"a": "device"}, {"serial": "b"}, "adb device b is absent"),
+])
+def test_live_adb_problems_name_what_to_check(fake_adb, devices, kw, message_):
+    fake_adb.devices = devices
+    with pytest.raises(RuntimeError, match=message_):
+        teleop("adb", **kw).start()
+
+
+def test_a_missing_apk_or_adbutils_says_what_to_install(fake_adb, monkeypatch):
+    monkeypatch.setattr(FakeClient, "shell", lambda self, cmd, stream=False: "")
+    with pytest.raises(RuntimeError, match="adb install teleop-debug.apk .*rail-berkeley/oculus_reader"):
+        teleop("adb").start()
+    monkeypatch.setitem(sys.modules, "adbutils", None)
+    with pytest.raises(RuntimeError, match="needs adbutils: pip install adbutils"):
+        teleop("adb").start()
+
+
+def test_bad_config_values_are_named():
+    with pytest.raises(ValueError, match="teleop.headset_to_base"):
+        teleop("adb", headset_to_base=[[1.0, 0, 0], [0, 1.0, 0], [0, 0, -1.0]])
+    with pytest.raises(ValueError, match="teleop.trigger_range"):
+        teleop("adb", trigger_range=[0.9, 0.1])
+    with pytest.raises(ValueError, match="teleop.hand"):
+        teleop("adb", hand="middle")
+
+
+def test_calibration_maps_the_push_onto_x_and_is_loaded_by_composing(tmp_path):
+    """Hold still 0.6 s, push 15 cm along the robot's +x (and a little up), press A: the stored rotation
+    maps the push onto +x and the headset's up onto +z; conf/teleop/quest.yaml loads it for the rig."""
+    yaw = rotvec_to_matrix([0, 0, 0.7])
+    default = np.array(QuestTeleopConfig().headset_to_base)
+    truth = yaw @ default  # the operator stands 0.7 rad off the robot's axis
+    rest = np.array([0.1, 1.1, -0.4])
+    push = truth.T @ [0.15, 0.0, 0.0] + [0.0, 0.02, 0.0]
+    lines = frames(0.0, 0.6, transform(rest))
+    lines += [line(0.6 + 0.4 * s, message(transform(rest + s * push))) for s in np.linspace(0, 1, 21)]
+    lines += frames(1.02, 1.12, transform(rest + push), pressed=("A",))
+    conf = tmp_path / "conf"
+    shutil.copytree(CONF_DIR, conf)
+    quest.main(["calibrate", "lab", "--source", write(tmp_path, lines), "--conf-dir", str(conf)])
+    cfg = compose_config("collect", ["operator=t", "teleop=quest", "teleop/quest_calibration=lab"], config_dir=str(conf))
+    loaded = np.array(cfg.teleop.headset_to_base, float)
+    np.testing.assert_allclose(loaded, truth, atol=1e-5)
+    levelled = push - push[1] * np.array([0, 1.0, 0])
+    np.testing.assert_allclose(loaded @ levelled / np.linalg.norm(levelled), [1, 0, 0], atol=1e-5)
+    np.testing.assert_allclose(loaded @ [0, 1.0, 0], [0, 0, 1], atol=1e-9)
+    default_cfg = compose_config("collect", ["operator=t", "teleop=quest"], config_dir=str(conf))
+    assert default_cfg.teleop.headset_to_base == QuestTeleopConfig().headset_to_base  # no default.yaml there
+
+
+def test_calibration_refuses_a_moving_start_or_a_short_push(tmp_path):
+    moving = [line(t, message(transform([t * 0.2, 1.0, 0.0]))) for t in np.arange(0, 0.6, DT)]
+    with pytest.raises(RuntimeError, match="held still"):
+        quest.calibrate_headset(quest._samples(moving + frames(0.6, 0.7, transform([0.3, 1, 0]), pressed=("A",))))
+    still = frames(0.0, 0.6, transform([0.0, 1.0, 0.0])) + frames(0.6, 0.7, transform([0.01, 1, 0]), pressed=("A",))
+    with pytest.raises(RuntimeError, match="at least 5 cm"):
+        quest.calibrate_headset(quest._samples(still))
+
+
+def test_collect_py_env_real_with_a_replayed_quest_saves_the_motion(tmp_path):
+    """collect.py env=real (a Hydra-built fake arm on unix time, OpenCV cameras on a video file) with
+    teleop=quest replaying a capture: rest, A (start), 5 cm along the robot's +x, A (save)."""
+    import cv2
+
+    from helpers_train import REPO_ROOT
+
+    video = str(tmp_path / "scene.avi")
+    writer = cv2.VideoWriter(video, cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (160, 120))
+    for k in range(120):
+        writer.write(np.full((120, 160, 3), k % 256, np.uint8))
+    writer.release()
+    c0 = np.array([0.0, 1.0, 0.0])
+    move = np.array(QuestTeleopConfig().headset_to_base).T @ [0.05, 0.0, 0.0]  # the robot's +x, headset frame
+    lines = frames(0.0, 0.8, transform(c0)) + frames(0.8, 1.0, transform(c0), pressed=("A",))
+    lines += [line(1.0 + s, message(transform(c0 + s * move))) for s in np.arange(0, 1.0, DT)]
+    lines += frames(2.0, 2.5, transform(c0 + move)) + frames(2.5, 2.7, transform(c0 + move), pressed=("A",))
+    lines += frames(2.7, 6.0, transform(c0 + move))
+    data = tmp_path / "real.zarr"
+    cmd = [sys.executable, "collect.py", "env=real", "env.robot._target_=helpers_env.WallFakeArm",
+           "camera@env.cameras=opencv", f"env.cameras.sources.camera_0={video}",
+           f"env.cameras.sources.camera_1={video}", "task.image_size=[32,32]", "teleop=quest",
+           f"teleop.source={write(tmp_path, lines)}", "operator=alice", "n_episodes=1",
+           f"dataset_path={data}", "progress=false", f"hydra.run.dir={tmp_path / 'hydra'}"]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([os.path.join(REPO_ROOT, "tests"), REPO_ROOT])}
+    proc = subprocess.run(cmd, cwd=REPO_ROOT, stdin=subprocess.DEVNULL, capture_output=True, text=True,
+                          env=env, timeout=180)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    with ReplayBuffer.open(data) as rb:
+        assert rb.n_episodes == 1
+        actions = rb.get_episode(0)["action"]
+    assert 12 <= len(actions) <= 22  # start at 0.8 s, save at 2.5 s, 10 Hz
+    np.testing.assert_allclose(actions[-1, :3] - actions[0, :3], [0.05, 0.0, 0.0], atol=1e-6)
+    assert np.all(np.diff(actions[:, 0]) >= -1e-9) and np.ptp(actions[:, 3:6], axis=0).max() < 1e-6
