@@ -16,10 +16,10 @@ from diffusion_framework.common.rotation import matrix_to_rotvec, rotation_dista
 from diffusion_framework.configs import CONF_DIR, compose_config
 from diffusion_framework.data.replay_buffer import ReplayBuffer
 from diffusion_framework.env.robots.base import GripperPWM, RobotState
-from diffusion_framework.env.teleop import quest, quest_stream
+from diffusion_framework.env.teleop import quest
 from diffusion_framework.env.teleop.base import TeleopEvent
 from diffusion_framework.env.teleop.quest import QuestTeleopConfig
-from diffusion_framework.env.teleop.quest_stream import MalformedLine, parse_line, replay_lines
+from diffusion_framework.env.teleop.quest_stream import MalformedLine, parse_line, parse_samples, replay_lines
 
 PWM = GripperPWM(1000, 2000)
 T0 = 1_700_000_000.0
@@ -300,10 +300,10 @@ def test_calibration_maps_the_push_onto_x_and_is_loaded_by_composing(tmp_path):
 def test_calibration_refuses_a_moving_start_or_a_short_push(tmp_path):
     moving = [line(t, message(transform([t * 0.2, 1.0, 0.0]))) for t in np.arange(0, 0.6, DT)]
     with pytest.raises(RuntimeError, match="held still"):
-        quest.calibrate_headset(quest._samples(moving + frames(0.6, 0.7, transform([0.3, 1, 0]), pressed=("A",))))
+        quest.calibrate_headset(parse_samples(moving + frames(0.6, 0.7, transform([0.3, 1, 0]), pressed=("A",))))
     still = frames(0.0, 0.6, transform([0.0, 1.0, 0.0])) + frames(0.6, 0.7, transform([0.01, 1, 0]), pressed=("A",))
     with pytest.raises(RuntimeError, match="at least 5 cm"):
-        quest.calibrate_headset(quest._samples(still))
+        quest.calibrate_headset(parse_samples(still))
 
 
 def test_collect_py_env_real_with_a_replayed_quest_saves_the_motion(tmp_path):
@@ -340,3 +340,19 @@ def test_collect_py_env_real_with_a_replayed_quest_saves_the_motion(tmp_path):
     assert 12 <= len(actions) <= 22  # start at 0.8 s, save at 2.5 s, 10 Hz
     np.testing.assert_allclose(actions[-1, :3] - actions[0, :3], [0.05, 0.0, 0.0], atol=1e-6)
     assert np.all(np.diff(actions[:, 0]) >= -1e-9) and np.ptp(actions[:, 3:6], axis=0).max() < 1e-6
+
+
+def test_capture_writes_the_live_stream_as_a_replayable_file(fake_adb, tmp_path):
+    fake_adb.data = "".join(frames(0.0, 0.3, transform([0.0, 1.0, 0.0]), pressed=("A",))).encode()
+    out = str(tmp_path / "take1.txt")
+    quest.main(["capture", out])
+    with open(out) as f:
+        assert [parse_line(x).pressed for x in f] == [{"A"}] * 15
+    tele = teleop(out)
+    tele.start()
+    try:
+        time.sleep(0.1)
+        assert tele.read(state()).events == {TeleopEvent.START}
+    finally:
+        tele.stop()
+    assert "clutch" in tele.help() and "joystick click" in tele.help()

@@ -29,8 +29,8 @@ import numpy as np
 from diffusion_framework.common.rotation import matrix_to_rotvec
 from diffusion_framework.env.robots.base import GripperPWM, RobotState
 from diffusion_framework.env.teleop.base import ClutchedPoseMapper, Teleop, TeleopCommand, TeleopEvent
-from diffusion_framework.env.teleop.quest_stream import (MalformedLine, QuestReader, QuestSample, adb_lines,
-                                                         open_adb, open_replay, parse_line, replay_lines)
+from diffusion_framework.env.teleop.quest_stream import (QuestReader, QuestSample, adb_lines, open_adb, open_replay,
+                                                         parse_samples, replay_lines)
 
 log = logging.getLogger(__name__)
 HANDS = {"right": ("r", "rightTrig"), "left": ("l", "leftTrig")}
@@ -190,16 +190,6 @@ def write_calibration(rotation: np.ndarray, rig: str, conf_dir: str) -> str:
     return path
 
 
-def _samples(reader_lines):
-    for line in reader_lines:
-        try:
-            sample = parse_line(line)
-        except MalformedLine:
-            continue
-        if sample is not None:
-            yield sample
-
-
 def _lines(args, stop: threading.Event):
     if args.source == "adb":
         return adb_lines(open_adb(args.serial, args.address), stop)
@@ -223,7 +213,7 @@ def main(argv: list[str] | None = None) -> None:
         _capture(_lines(args, stop), args.target)
         return
     print("Hold the controller still, then push it 10-20 cm along the robot's +x and press A")  # noqa: T201
-    rotation = calibrate_headset(_samples(_lines(args, stop)))
+    rotation = calibrate_headset(parse_samples(_lines(args, stop)))
     stop.set()
     print(f"headset_to_base written to {write_calibration(rotation, args.target, args.conf_dir or CONF_DIR)}")  # noqa: T201
 

@@ -88,6 +88,18 @@ def parse_line(line: str) -> QuestSample | None:
     return parse_message(float(match.group(1)), match.group(2))
 
 
+def parse_samples(lines, skipped=lambda: None) -> Iterator[QuestSample]:
+    """The samples among `lines`; other apps' lines are ignored, `skipped()` is called for a malformed one."""
+    for line in lines:
+        try:
+            sample = parse_line(line)
+        except MalformedLine:
+            skipped()
+            continue
+        if sample is not None:
+            yield sample
+
+
 def replay_lines(path: str, stop: threading.Event) -> Iterator[str]:
     """The lines of a capture, each delivered at its recorded time after the first (wall clock)."""
     with open(path, errors="replace") as f:
@@ -202,17 +214,14 @@ class QuestReader:
             self._presses |= sample.pressed - held
             self._sample, self._arrived, self._seq = sample, time.monotonic(), self._seq + 1
 
+    def _skipped(self) -> None:
+        self.malformed += 1
+
     def _run(self) -> None:
         reason = f"the {self.what} ended"
         try:
-            for line in self.lines_of(self._stop):
-                try:
-                    sample = parse_line(line)
-                except MalformedLine:
-                    self.malformed += 1
-                    continue
-                if sample is not None:
-                    self._publish(sample)
+            for sample in parse_samples(self.lines_of(self._stop), self._skipped):
+                self._publish(sample)
         except Exception as e:  # noqa: BLE001 - reported to the control loop by take()
             reason = f"the {self.what} failed: {type(e).__name__}: {e}"
         with self._lock:
