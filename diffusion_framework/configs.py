@@ -19,6 +19,7 @@ from diffusion_framework.env.robots.franka import FrankaConfig
 from diffusion_framework.env.robots.sim_robot import SimArm
 from diffusion_framework.env.robots.ur import URArm
 from diffusion_framework.env.teleop.keyboard import KeyboardTeleopConfig
+from diffusion_framework.env.teleop.quest import QuestTeleopConfig
 from diffusion_framework.env.teleop.scripted import ScriptedTeleopConfig
 from diffusion_framework.env.teleop.spacemouse import SpaceMouseTeleopConfig
 from diffusion_framework.eval.ballot import SimBallotConfig, TerminalBallotConfig
@@ -33,7 +34,7 @@ SCHEMAS = {
     "robot": {"sim": SimArm, "franka": FrankaConfig, "ur": URArm},
     "camera": {"sim": SimCameraRig, "opencv": OpenCVCameraRig, "realsense": RealSenseCameraRig},
     "teleop": {"scripted": ScriptedTeleopConfig, "keyboard": KeyboardTeleopConfig,
-               "spacemouse": SpaceMouseTeleopConfig},
+               "spacemouse": SpaceMouseTeleopConfig, "quest": QuestTeleopConfig},
     "ballot": {"sim": SimBallotConfig, "terminal": TerminalBallotConfig},
     "optimizer": {"adamw": AdamWRecipeConfig},
     "eval": {"policy": EvalPolicyConfig, "rollout": RolloutConfig},
