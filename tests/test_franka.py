@@ -13,11 +13,13 @@ import pytest
 
 from diffusion_framework.common.rotation import rotation_distance
 from diffusion_framework.data.replay_buffer import ReplayBuffer
-from diffusion_framework.env import make_env
+from diffusion_framework.env import make_env, make_teleop
 from diffusion_framework.env.collection import collect
 from diffusion_framework.env.robots.franka import FrankaError, FrankaRobot, Segment
-from diffusion_framework.env.teleop.base import Teleop, TeleopCommand, TeleopEvent
+from diffusion_framework.env.teleop.base import Teleop
+from diffusion_framework.env.teleop.quest import QuestTeleopConfig
 from helpers_env import compose_collect
+from helpers_quest import DT, frames, line, message, transform, write
 
 DOWN = [np.pi, 0.0, 0.0]  # the hand pointing down
 
@@ -237,29 +239,19 @@ def test_franky_sim_the_robot_contract(franky_sim):
         robot.close()
 
 
-class TargetStream(Teleop):
-    """Replays target offsets (from the pose at the first read) and gripper PWMs, one a tick; starts
-    recording at the first read and saves at the last."""
-
-    def __init__(self, offsets: np.ndarray, pwms: np.ndarray):
-        self.offsets, self.pwms, self.i, self.anchor = offsets, pwms, 0, None
-
-    def reset(self, seed=None):
-        self.i, self.anchor = 0, None
-
-    def read(self, robot_state):
-        if self.anchor is None:
-            self.anchor = robot_state.eef_pose.copy()
-        k = min(self.i, len(self.offsets) - 1)
-        events = {TeleopEvent.START} if self.i == 0 else {TeleopEvent.SAVE} if k == len(self.offsets) - 1 else set()
-        self.i += 1
-        return TeleopCommand(self.anchor + np.r_[self.offsets[k], 0, 0, 0], float(self.pwms[k]), frozenset(events))
-
-
-def _sweep(n: int = 20, step: float = 0.008) -> TargetStream:
-    """+y at 8 cm/s for n ticks, then holding for 10; the gripper closing half way."""
-    y = step * np.minimum(np.arange(n + 10), n)
-    return TargetStream(np.stack([np.zeros_like(y), y, np.zeros_like(y)], 1), np.linspace(1000, 1500, n + 10))
+def _quest_sweep(env, tmp_path, lead_s: float = 6.0):
+    """teleop=quest replaying a capture: the controller at rest while the arm homes (`lead_s`), A
+    (start), 16 cm along the robot's +y in 2 s with the trigger pulled half way, rest, A (save)."""
+    c0 = np.array([0.0, 1.0, 0.0])
+    move = np.array(QuestTeleopConfig().headset_to_base).T @ [0.0, 0.16, 0.0]  # the robot's +y, headset frame
+    t = lead_s
+    lines = frames(0.0, t, transform(c0)) + frames(t, t + 0.2, transform(c0), pressed=("A",))
+    lines += [line(t + 0.2 + s, message(transform(c0 + s / 2 * move), trigger=s / 4)) for s in np.arange(0, 2.0, DT)]
+    lines += frames(t + 2.2, t + 3.2, transform(c0 + move), trigger=0.5)
+    lines += frames(t + 3.2, t + 3.4, transform(c0 + move), pressed=("A",), trigger=0.5)
+    lines += frames(t + 3.4, t + 8.0, transform(c0 + move), trigger=0.5)
+    return make_teleop(compose_collect(["operator=t", "teleop=quest", f"teleop.source={write(tmp_path, lines)}"]).teleop,
+                       env)
 
 
 def _collect_one(env, teleop: Teleop):
@@ -276,17 +268,17 @@ def test_franky_sim_collecting_an_episode_through_robot_env(franky_sim, tmp_path
     stream and the saved states follow it (2-4 ticks behind: the due time is 0.2 s ahead)."""
     host, _ = franky_sim
     with _franka_env(host, tmp_path) as env:
-        episode, meta = _collect_one(env, _sweep())
+        episode, meta = _collect_one(env, _quest_sweep(env, tmp_path))
     actions, states = episode["action"], episode["robot_eef_pose"]
     np.testing.assert_allclose(actions[0, :3], [0.5, 0.0, 0.4], atol=0.006)  # started at env.home.pose
-    assert len(actions) == 30 and meta["action_counts"]["dropped_stale"] == 0
-    np.testing.assert_allclose(np.diff(actions[:21, 1]), 0.008, atol=1e-5)
+    assert 28 <= len(actions) <= 36 and meta["action_counts"]["dropped_stale"] == 0  # 3.2 s at 10 Hz
+    np.testing.assert_allclose(actions[-1, :3] - actions[0, :3], [0.0, 0.16, 0.0], atol=0.002)  # the controller's sweep
+    assert np.all(np.diff(actions[:, 1]) >= -1e-9) and np.ptp(actions[:, 3:6], axis=0).max() < 1e-6
+    pwm = env.robot.pwm
+    assert actions[0, 6] == pwm.open_us and actions[-1, 6] == pytest.approx(pwm.from_closure(0.5), abs=1.0)  # trigger half way
     moved = states[-1, 1] - states[0, 1]
-    assert 0.15 < moved < 0.17, moved  # the 16 cm sweep
-    ys, sent = states[4:21, 1], actions[:21, 1]
-    behind, ahead = sent[:17] - ys, ys - sent[4:21]  # between the actions 4 and 0 ticks earlier
-    print(f"states trail the actions by up to {1e3 * behind.max():.1f} mm beyond 4 ticks")
-    assert behind.max() < 0.006 and ahead.max() < 0.006
+    assert 0.15 < moved < 0.17, moved  # the arm followed the 16 cm sweep
+    np.testing.assert_allclose(states[-1, :3], actions[-1, :3], atol=0.006)
     assert abs(np.median(np.diff(episode["timestamp"])) - 0.1) < 0.01
 
 

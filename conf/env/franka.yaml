@@ -4,7 +4,7 @@
 # Measure your cell and shrink the box to it before the first run.
 defaults:
   - real
-  - /robot@robot: franka
+  - override /robot@robot: franka
   - _self_
 
 home:
