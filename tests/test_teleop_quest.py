@@ -229,7 +229,7 @@ def test_a_missing_apk_or_adbutils_says_what_to_install(fake_adb, monkeypatch):
     with pytest.raises(RuntimeError, match="adb install teleop-debug.apk .*rail-berkeley/oculus_reader"):
         teleop("adb").start()
     monkeypatch.setitem(sys.modules, "adbutils", None)
-    with pytest.raises(RuntimeError, match="needs adbutils: pip install adbutils"):
+    with pytest.raises(RuntimeError, match=r"needs adbutils: pip install '\.\[quest\]'"):
         teleop("adb").start()
 
 

@@ -153,7 +153,7 @@ def open_adb(serial: str | None, address: str | None):
     try:
         import adbutils  # noqa: PLC0415 - optional: teleop=quest source=adb only
     except ImportError:
-        raise RuntimeError("teleop=quest source=adb needs adbutils: pip install adbutils") from None
+        raise RuntimeError("teleop=quest source=adb needs adbutils: pip install '.[quest]'") from None
     try:
         device = _adb_device(adbutils, serial, address)
         if APK_PACKAGE not in device.shell(f"pm list packages {APK_PACKAGE}"):
