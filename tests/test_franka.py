@@ -15,7 +15,8 @@ from diffusion_framework.common.rotation import rotation_distance
 from diffusion_framework.data.replay_buffer import ReplayBuffer
 from diffusion_framework.env import make_env, make_teleop
 from diffusion_framework.env.collection import collect
-from diffusion_framework.env.robots.franka import FrankaError, FrankaRobot, Segment
+from diffusion_framework.env.robots.franka import FrankaError, FrankaRobot
+from diffusion_framework.env.robots.segment import Segment
 from diffusion_framework.env.teleop.base import Teleop
 from diffusion_framework.env.teleop.quest import QuestTeleopConfig
 from helpers_env import compose_collect

@@ -17,10 +17,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from diffusion_framework.common.rotation import (matrix_to_rotvec, quat_to_rotvec, rotvec_to_matrix,
-                                                 rotvec_to_quat)
+from diffusion_framework.common.rotation import quat_to_rotvec, rotvec_to_quat
 from diffusion_framework.data.contract import POSITION, ROTATION
 from diffusion_framework.env.robots.base import GripperPWM, Robot, RobotState
+from diffusion_framework.env.robots.segment import Segment
 
 log = logging.getLogger(__name__)
 
@@ -65,42 +65,6 @@ def _import_franky():
     except ImportError:
         raise ImportError("robot=franka needs franky-control: pip install '.[franka]'") from None
     return franky
-
-
-@dataclass(frozen=True)
-class Segment:
-    """The reference's path from `start` at `t0` to `end` at `t1` (poses x y z + rotation vector):
-    straight, turning about one axis, at constant speed; it holds `end` after `t1`."""
-
-    start: np.ndarray
-    end: np.ndarray
-    t0: float
-    t1: float
-
-    @classmethod
-    def hold(cls, pose: np.ndarray, t: float) -> "Segment":
-        return cls(pose, pose, t, t)
-
-    def _turn(self) -> np.ndarray:
-        return matrix_to_rotvec(rotvec_to_matrix(self.end[ROTATION]) @ rotvec_to_matrix(self.start[ROTATION]).T)
-
-    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The pose at `t`, and the linear and angular velocity (base frame) there."""
-        if t >= self.t1:
-            return self.end, np.zeros(3), np.zeros(3)
-        s, span = max(0.0, (t - self.t0) / (self.t1 - self.t0)), self.t1 - self.t0
-        move, turn = self.end[POSITION] - self.start[POSITION], self._turn()
-        rot = matrix_to_rotvec(rotvec_to_matrix(s * turn) @ rotvec_to_matrix(self.start[ROTATION]))
-        return np.concatenate([self.start[POSITION] + s * move, rot]), move / span, turn / span
-
-    def retarget(self, end: np.ndarray, now: float, at_time: float, max_m_s: float, max_rad_s: float) -> "Segment":
-        """A segment from this one's pose at `now` to `end` by `at_time`, or later where that would
-        exceed the speed limits."""
-        start = self.sample(now)[0]
-        new = Segment(start, np.asarray(end, float), now, now)
-        span = max(at_time - now, np.linalg.norm(new.end[POSITION] - start[POSITION]) / max_m_s,
-                   np.linalg.norm(new._turn()) / max_rad_s)
-        return Segment(start, new.end, now, now + span) if span > 0 else Segment.hold(new.end, now)
 
 
 def affine_to_pose(affine) -> np.ndarray:

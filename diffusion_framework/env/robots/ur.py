@@ -23,23 +23,10 @@ from typing import Optional
 import numpy as np
 from omegaconf import MISSING
 
-from diffusion_framework.env.homing import pose_between
 from diffusion_framework.env.robots.base import GripperPWM, Robot, RobotState, finite_command
+from diffusion_framework.env.robots.segment import Segment
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class _Segment:
-    start: np.ndarray
-    goal: np.ndarray
-    t0: float
-    t1: float
-
-    def at(self, t: float) -> np.ndarray:
-        if t >= self.t1:
-            return self.goal
-        return pose_between(self.start, self.goal, max(0.0, (t - self.t0) / (self.t1 - self.t0)))
 
 
 class URRobot(Robot):
@@ -56,7 +43,7 @@ class URRobot(Robot):
         self.gripper_analog_out, self.pwm = gripper_analog_out, gripper_pwm
         self._control = self._receive = self._io = None
         self._lock = threading.RLock()  # one caller of the control interface at a time
-        self._segment: _Segment | None = None  # None: not streaming (after connect or stop)
+        self._segment: Segment | None = None  # None: not streaming (after connect or stop)
         self._gripper = self.pwm.open_us
         self._error: BaseException | None = None
         self._closing = threading.Event()
@@ -91,7 +78,7 @@ class URRobot(Robot):
                 t_start = self._control.initPeriod()
                 with self._lock:
                     if self._segment is not None:
-                        pose = self._segment.at(time.time())
+                        pose = self._segment.sample(time.time())[0]
                         if not self._control.servoL(pose.tolist(), 0.0, 0.0, self.servo_period, self.lookahead_s,
                                                     self.gain):
                             raise RuntimeError("servoL refused (protective stop, or the RTDE script stopped?)")
@@ -119,8 +106,8 @@ class URRobot(Robot):
             pose, pwm = finite_command(target_pose, gripper_pwm)
             now = time.time()
             with self._lock:
-                start = self._segment.at(now) if self._segment is not None else self.get_state().eef_pose
-                self._segment = _Segment(start, pose, now, max(float(at_time), now))
+                current = self._segment or Segment.hold(self.get_state().eef_pose, now)
+                self._segment = current.retarget(pose, now, float(at_time))
             self._grip_pwm(float(np.clip(pwm, self.pwm.low, self.pwm.high)))
         except Exception:
             self.stop()
