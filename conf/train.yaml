@@ -45,6 +45,7 @@ policy:
 dataset:
   val_ratio: 0.05
   filters: null                  # e.g. {operator: [alice], case: [0, 1], camera_setup: [fixed]}
+  max_episodes: null             # per buffer, after the filters: a seeded subset (nested: 60 of them are among 120's)
   in_memory: true
   image_dtype: uint8             # images cross the DataLoader as uint8; the policy scales them to [0, 1] on its device
   normalizer_mode: limits

@@ -34,7 +34,8 @@ def test_the_manifest_records_choices_split_demos_and_normalizer(run):
     manifest = read_manifest(ws.output_dir)
     assert (manifest.tasks, manifest.encoder, manifest.denoiser, manifest.architecture) == (
         ["pick_place"], "resnet18", "transformer", "Res18/TF")
-    assert manifest.filters == {"case": [0]} and [s["path"] for s in manifest.splits] == buffers
+    assert manifest.filters == {"case": [0]} and manifest.max_episodes is None
+    assert [s["path"] for s in manifest.splits] == buffers
     for split, path in zip(manifest.splits, buffers):
         with ReplayBuffer.open(path, mode="r") as rb:
             chosen = select_episodes(rb.episode_metas(), {"case": [0]})

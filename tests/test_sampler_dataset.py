@@ -8,7 +8,7 @@ from omegaconf import OmegaConf
 
 from diffusion_framework.data import EpisodeDataset, ReplayBuffer, SequenceSampler, raw_obs_to_policy_obs
 from diffusion_framework.data.codecs import NumpyReader
-from diffusion_framework.data.dataset import DatasetConfigError, split_episodes
+from diffusion_framework.data.dataset import DatasetConfigError, cap_episodes, split_episodes
 from diffusion_framework.data.obs import ObsSpecError, images_to_float
 from helpers_data import IMAGE_SIZE, SHAPE_META, episode_meta, make_episode
 
@@ -118,6 +118,22 @@ def test_split_is_by_episode_seeded_and_disjoint(buffer_path):
     assert len(a) == 10 and len(b) == 0
     with pytest.raises(DatasetConfigError, match="val_ratio"):
         split_episodes(10, 1.0, 0)
+
+
+def test_max_episodes_takes_a_seeded_nested_subset_before_the_split(buffer_path):
+    kwargs = dict(horizon=4, n_obs_steps=2, n_action_steps=2, val_ratio=0.25, seed=7)
+    chosen = {}
+    for cap in (4, 8, 100):
+        train = EpisodeDataset(buffer_path, SHAPE_META, split="train", max_episodes=cap, **kwargs)
+        val = EpisodeDataset(buffer_path, SHAPE_META, split="val", max_episodes=cap, **kwargs)
+        chosen[cap] = set(train.split_ids[0]) | set(val.split_ids[0])
+        assert set(train.split_ids[0]).isdisjoint(val.split_ids[0])
+    assert len(chosen[4]) == 4 and len(chosen[8]) == 8 and chosen[100] == set(range(10))
+    assert chosen[4] < chosen[8]  # nested: a smaller budget of demonstrations is a subset of a larger one
+    assert cap_episodes(list(range(10)), 4, 7) == cap_episodes(list(range(10)), 4, 7)
+    assert cap_episodes(list(range(10)), 4, 7) != cap_episodes(list(range(10)), 4, 8)
+    with pytest.raises(DatasetConfigError, match="max_episodes must be >= 1"):
+        cap_episodes(list(range(10)), 0, 7)
 
 
 def test_normalizer_data_comes_from_the_selected_episodes_only(buffer_path):

@@ -212,6 +212,7 @@ def test_train_py_multirun_sweep(buffers, tmp_path):
     ("training.num_epochs=-3", r"training.num_epochs=-3: expected a number > 0"),
     ("training.max_steps=0", r"training.max_steps=0: expected a number > 0"),
     ("dataloader.batch_size=0", r"dataloader.batch_size=0: expected a number > 0"),
+    ("dataset.max_episodes=0", r"dataset.max_episodes=0: expected a number > 0"),
 ])
 def test_a_budget_that_cannot_train_is_refused_by_name(override, message, tmp_path):
     with pytest.raises(ValueError, match=message):

@@ -79,7 +79,8 @@ POSITIVE_KEYS = ("training.num_epochs", "training.checkpoint_every", "dataloader
 
 def check_budget(cfg: DictConfig) -> None:
     """Counts and sizes a run cannot do without must be positive: one line naming the key."""
-    for key in (*POSITIVE_KEYS, *(("training.max_steps",) if cfg.training.max_steps is not None else ())):
+    optional = [k for k in ("training.max_steps", "dataset.max_episodes") if OmegaConf.select(cfg, k) is not None]
+    for key in (*POSITIVE_KEYS, *optional):
         value = OmegaConf.select(cfg, key)
         if not isinstance(value, (int, float)) or isinstance(value, bool) or not value > 0:
             raise ValueError(f"{key}={value!r}: expected a number > 0")
@@ -138,7 +139,7 @@ class TrainDiffusionWorkspace(BaseWorkspace):
             horizon=cfg.horizon, n_obs_steps=cfg.n_obs_steps, n_action_steps=cfg.n_action_steps,
             val_ratio=cfg.dataset.val_ratio, seed=cfg.seed,
             filters=OmegaConf.to_container(cfg.dataset.filters) if cfg.dataset.filters else None,
-            in_memory=cfg.dataset.in_memory,
+            max_episodes=cfg.dataset.max_episodes, in_memory=cfg.dataset.in_memory,
             image_dtype=cfg.dataset.image_dtype,
         )
         train_set = EpisodeDataset(paths, split="train", **common)
@@ -264,7 +265,7 @@ class TrainDiffusionWorkspace(BaseWorkspace):
             tasks=command_line_tasks() or [str(cfg.task.name)], encoder=encoder, denoiser=denoiser,
             architecture=architecture_label(encoder, denoiser),
             filters=OmegaConf.to_container(cfg.dataset.filters, resolve=True) if cfg.dataset.filters else None,
-            val_ratio=float(cfg.dataset.val_ratio), splits=splits,
+            val_ratio=float(cfg.dataset.val_ratio), max_episodes=cfg.dataset.max_episodes, splits=splits,
             n_demos=sum(len(s["train"]) + len(s["val"]) for s in splits), normalizer=normalizer,
             n_obs_steps=int(cfg.n_obs_steps), horizon=int(cfg.horizon), n_action_steps=int(cfg.n_action_steps),
             image_size=[int(n) for n in cfg.task.image_size], seed=int(cfg.seed))

@@ -36,7 +36,7 @@ class RunManifest:
     """A run's data, split, normaliser and architecture.
 
     `encoder`/`denoiser`: the Hydra config group choices (conf/encoder/<name>.yaml). `splits`: per
-    buffer, {"path", "train": episode ids, "val": episode ids}, after `filters`. `n_demos`: the
+    buffer, {"path", "train": episode ids, "val": episode ids}, after `filters` and `max_episodes`. `n_demos`: the
     episodes of all splits. `normalizer`: per key, its scale, offset and input min/max/mean/std.
     """
 
@@ -45,6 +45,7 @@ class RunManifest:
     denoiser: str
     architecture: str
     filters: dict | None
+    max_episodes: int | None
     val_ratio: float
     splits: list
     n_demos: int

@@ -21,6 +21,17 @@ class DatasetConfigError(ValueError):
     """The dataset arguments do not fit the buffers (keys, filters, split)."""
 
 
+def cap_episodes(chosen: list[int], max_episodes: int | None, seed: int) -> list[int]:
+    """At most `max_episodes` of `chosen`, drawn by a seeded permutation: for one seed a smaller cap
+    takes a subset of a larger one's episodes (demo-scaling runs share their demonstrations)."""
+    if max_episodes is None or len(chosen) <= max_episodes:
+        return list(chosen)
+    if max_episodes < 1:
+        raise DatasetConfigError(f"max_episodes must be >= 1 or null, got {max_episodes}")
+    keep = np.random.default_rng([seed, 1]).permutation(len(chosen))[:max_episodes]
+    return [chosen[i] for i in sorted(keep)]
+
+
 def split_episodes(n: int, val_ratio: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """Seeded split of episode positions 0..n-1 into (train, val), by episode.
 
@@ -51,7 +62,8 @@ class EpisodeDataset(torch.utils.data.Dataset):
     Item: {"obs": {<rgb name>: float32 (To,3,H,W) in [0,1], <low_dim name>: float32 (To,D)},
            "action": float32 (horizon, Da)}.
     Several buffers (a list of paths) form one multi-task set; the train/val split is seeded
-    and made per buffer, by episode, after the metadata filters.
+    and made per buffer, by episode, after the metadata filters and the cap of `max_episodes`
+    per buffer (`cap_episodes`).
     in_memory=True loads the needed keys of the selected episodes into RAM (fastest; see
     bench/dataloader.py); False keeps images on disk and reads each batch's frames from
     their chunk files (low-dim keys are always in RAM).
@@ -62,7 +74,7 @@ class EpisodeDataset(torch.utils.data.Dataset):
     def __init__(self, dataset_path: BufferSource | Sequence[BufferSource], shape_meta: Mapping[str, Any],
                  horizon: int, n_obs_steps: int, n_action_steps: int, split: str = "train",
                  val_ratio: float = 0.0, seed: int = 42, filters: Mapping[str, Any] | None = None,
-                 in_memory: bool = True, image_dtype: str = "float32") -> None:
+                 in_memory: bool = True, image_dtype: str = "float32", max_episodes: int | None = None) -> None:
         if split not in ("train", "val"):
             raise DatasetConfigError(f"split must be 'train' or 'val', got {split!r}")
         if image_dtype not in ("float32", "uint8"):
@@ -87,7 +99,7 @@ class EpisodeDataset(torch.utils.data.Dataset):
             missing = [k for k in [*obs_keys, ACTION_KEY] if k not in rb]
             if missing:
                 raise DatasetConfigError(f"{rb.name} lacks key(s) {missing} that shape_meta needs; it has {rb.keys()}")
-            chosen = select_episodes(rb.episode_metas(), filters)
+            chosen = cap_episodes(select_episodes(rb.episode_metas(), filters), max_episodes, seed)
             train, val = split_episodes(len(chosen), val_ratio, seed)
             episodes = [chosen[j] for j in (train if split == "train" else val)]
             self.split_ids.append(episodes)
