@@ -19,6 +19,7 @@ eval_dir: ${run_dir}/eval   # votes.sqlite, trials/, report.md, best.ckpt
 cases: null                # default: every case of the task, e.g. [0, 3]
 n_trials: 5                # per case (the paper: 5)
 evaluators: [evaluator_1, evaluator_2, evaluator_3, evaluator_4]   # the paper: four
+allow_operator_evaluators: false   # evaluators who teleoperated the training data are refused unless true (then recorded)
 seed: 0                    # trial seeds derive from (seed, checkpoint, case, trial)
 heldout_trials: 0          # per case: the chosen checkpoint again, on seeds no sweep trial used; 0: off
 case_seed: null            # sim: draw the cases (layouts) from this seed, not training's task.sim.case_seed

@@ -402,6 +402,20 @@ def test_tiny_sweep_on_sim_writes_report_tables_plot_and_best(tiny_run, tmp_path
         evaluate(_compose_eval(eval_overrides(tiny_run, eval_dir, **{"policy.num_inference_steps": 3})))
 
 
+def test_evaluators_who_collected_the_training_data_are_refused_unless_allowed_and_recorded(tiny_run, tmp_path):
+    from diffusion_framework.eval.evaluate import evaluate
+
+    panel = {"evaluators": "[synth,bob,cy,dee]", "cases": "[0]", "n_trials": 1}  # synth teleoperated the data
+    with pytest.raises(ValueError, match=r"evaluators \['synth'\] teleoperated the training demonstrations"):
+        evaluate(_compose_eval(eval_overrides(tiny_run, str(tmp_path / "refused"), **panel)))
+    assert not (tmp_path / "refused").exists()
+    eval_dir = str(tmp_path / "allowed")
+    summary = evaluate(_compose_eval(eval_overrides(tiny_run, eval_dir, allow_operator_evaluators="true", **panel)))
+    assert summary["operator_evaluators"] == ["synth"]
+    assert "evaluators who also teleoperated the training data** (allow_operator_evaluators=true): synth" in \
+        open(os.path.join(eval_dir, "report.md")).read()
+
+
 def test_stop_key_reads_the_terminal_without_blocking():
     import pty
 

@@ -41,7 +41,7 @@ def test_the_manifest_records_choices_split_demos_and_normalizer(run):
             chosen = select_episodes(rb.episode_metas(), {"case": [0]})
         assert chosen == [0, 2, 4] and not set(split["train"]) & set(split["val"])
         assert sorted(split["train"] + split["val"]) == chosen and len(split["val"]) == 1
-    assert manifest.n_demos == 6
+    assert manifest.n_demos == 6 and manifest.operators == ["synth"]
     assert (manifest.n_obs_steps, manifest.horizon, manifest.n_action_steps, manifest.image_size, manifest.seed) == (
         2, 8, 4, [16, 16], 42)
     state = ws.eval_policy.normalizer.state_dict()

@@ -266,7 +266,8 @@ class TrainDiffusionWorkspace(BaseWorkspace):
             architecture=architecture_label(encoder, denoiser),
             filters=OmegaConf.to_container(cfg.dataset.filters, resolve=True) if cfg.dataset.filters else None,
             val_ratio=float(cfg.dataset.val_ratio), max_episodes=cfg.dataset.max_episodes, splits=splits,
-            n_demos=sum(len(s["train"]) + len(s["val"]) for s in splits), normalizer=normalizer,
+            n_demos=sum(len(s["train"]) + len(s["val"]) for s in splits),
+            operators=sorted(self.train_set.operators | self.val_set.operators), normalizer=normalizer,
             n_obs_steps=int(cfg.n_obs_steps), horizon=int(cfg.horizon), n_action_steps=int(cfg.n_action_steps),
             image_size=[int(n) for n in cfg.task.image_size], seed=int(cfg.seed))
 

@@ -37,7 +37,7 @@ class RunManifest:
 
     `encoder`/`denoiser`: the Hydra config group choices (conf/encoder/<name>.yaml). `splits`: per
     buffer, {"path", "train": episode ids, "val": episode ids}, after `filters` and `max_episodes`. `n_demos`: the
-    episodes of all splits. `normalizer`: per key, its scale, offset and input min/max/mean/std.
+    episodes of all splits, teleoperated by `operators`. `normalizer`: per key, its scale, offset and input min/max/mean/std.
     """
 
     tasks: list
@@ -49,6 +49,7 @@ class RunManifest:
     val_ratio: float
     splits: list
     n_demos: int
+    operators: list
     normalizer: dict
     n_obs_steps: int
     horizon: int

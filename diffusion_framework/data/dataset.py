@@ -94,15 +94,18 @@ class EpisodeDataset(torch.utils.data.Dataset):
         self.skipped_episodes: list[tuple[str, int]] = []
         self.episodes: list[tuple[str, int]] = []
         self.split_ids: list[list[int]] = []  # per buffer: its episodes in this split, short ones included
+        self.operators: set[str] = set()  # who teleoperated this split's episodes
         for source in sources:
             rb = source if isinstance(source, ReplayBuffer) else ReplayBuffer.open(source, mode="r")
             missing = [k for k in [*obs_keys, ACTION_KEY] if k not in rb]
             if missing:
                 raise DatasetConfigError(f"{rb.name} lacks key(s) {missing} that shape_meta needs; it has {rb.keys()}")
-            chosen = cap_episodes(select_episodes(rb.episode_metas(), filters), max_episodes, seed)
+            metas = rb.episode_metas()
+            chosen = cap_episodes(select_episodes(metas, filters), max_episodes, seed)
             train, val = split_episodes(len(chosen), val_ratio, seed)
             episodes = [chosen[j] for j in (train if split == "train" else val)]
             self.split_ids.append(episodes)
+            self.operators.update(str(metas[e].get("operator", "unknown")) for e in episodes)
             needed = sorted(set(obs_keys) | {ACTION_KEY})
             if rb.is_in_memory:
                 data, local = rb, episodes

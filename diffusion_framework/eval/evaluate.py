@@ -60,12 +60,26 @@ def heldout_trials_of(cfg: DictConfig) -> int:
     return value
 
 
-def optional_protocol(heldout_trials: int, layouts: Mapping[str, Any] | None) -> dict[str, Any]:
+def optional_protocol(heldout_trials: int, layouts: Mapping[str, Any] | None,
+                      operator_evaluators: list[str]) -> dict[str, Any]:
     """Protocol entries of the optional features, present only when used (older eval dirs still resume)."""
     extra: dict[str, Any] = {"heldout_trials": heldout_trials} if heldout_trials else {}
     if layouts:
         extra["case_seed"] = layouts["case_seed"]
+    if operator_evaluators:
+        extra["operator_evaluators"] = operator_evaluators
     return extra
+
+
+def operator_evaluators(evaluators: list[str], manifest: RunManifest, allowed: bool, run_dir: str) -> list[str]:
+    """The evaluators who teleoperated the run's training demonstrations. The paper's protocol has
+    others judge: refused unless `allowed` (then recorded in the protocol and the report)."""
+    overlap = sorted(set(evaluators) & set(manifest.operators))
+    if overlap and not allowed:
+        raise ValueError(f"evaluators {overlap} teleoperated the training demonstrations of {run_dir} (its manifest "
+                         f"lists operators {manifest.operators}); the people who collected a task's data do not "
+                         "judge it: choose other evaluators, or set allow_operator_evaluators=true to record it")
+    return overlap
 
 
 def evaluate_heldout(table: VPRTable, checkpoints: list[CheckpointInfo], cases: list[int], n_trials: int,
@@ -173,10 +187,11 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     checkpoints = find_checkpoints(cfg.run_dir, _plain(cfg.checkpoints))
     eval_dir = cfg.eval_dir or os.path.join(str(cfg.run_dir), "eval")
     heldout_trials = heldout_trials_of(cfg)
-    description = run_description(read_manifest(run_dir_of(checkpoints[0].path)))
+    manifest, run_dir = read_manifest(run_dir_of(checkpoints[0].path)), run_dir_of(checkpoints[0].path)
+    evaluators = [str(e) for e in cfg.evaluators]
+    judges_own_data = operator_evaluators(evaluators, manifest, bool(cfg.allow_operator_evaluators), run_dir)
     train_cfg = read_policy_config(policy_file_path(checkpoints[0].path))
     task_cfg, layouts = eval_task(train_cfg.task, cfg.case_seed)
-    evaluators = [str(e) for e in cfg.evaluators]
     pcfg = cfg.policy
     episodes_path = os.path.join(eval_dir, "rollouts.zarr")
     with make_env(cfg.env, task_cfg, replay_buffer_path=episodes_path if cfg.rollout.record_video else None) as env:
@@ -192,7 +207,7 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
         protocol = {"seed": int(cfg.seed), "ballot": _plain(cfg.ballot), "policy": _plain(pcfg),
                     "time_limit_s": rollout.time_limit_s, "latency_s": rollout.latency_s,
                     **optional_timing(rollout),
-                    "env": _plain(cfg.env), **optional_protocol(heldout_trials, layouts)}
+                    "env": _plain(cfg.env), **optional_protocol(heldout_trials, layouts, judges_own_data)}
         runner = PolicyTrialRunner(env, functools.partial(load_for_eval, pcfg=pcfg), rollout,
                                    _plain(train_cfg.task.shape_meta), stop_key=cfg.stop_key,
                                    ready=arrange_each_case(env))
@@ -207,10 +222,11 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
                                        seed=int(cfg.seed), **sweep)
             trials = [{"checkpoint": o.checkpoint, "case": o.case, "trial": o.trial,
                        **store.rollout(TrialKey(o.checkpoint, o.case, o.trial))} for o in store.outcomes()]
-    info = EvalInfo(run_dir=str(cfg.run_dir), **description, evaluators=evaluators, ballot=ballot.name,
+    info = EvalInfo(run_dir=str(cfg.run_dir), **run_description(manifest), evaluators=evaluators, ballot=ballot.name,
                     n_trials=int(cfg.n_trials), cases=cases, time_limit_s=rollout.time_limit_s,
                     policy=f"{'EMA' if pcfg.use_ema else 'raw'} weights, {pcfg.scheduler} {pcfg.num_inference_steps} "
-                           f"steps, {pcfg.precision}", heldout_trials=heldout_trials, layouts=layouts)
+                           f"steps, {pcfg.precision}", heldout_trials=heldout_trials, layouts=layouts,
+                    operator_evaluators=judges_own_data)
     summary = write_report(eval_dir, table, checkpoints, info, heldout=heldout, trials=trials)
     best = summary["best"]
     log.info("VPR per checkpoint and case:\n%s\nbest: %s\nreport: %s", markdown_table(table, checkpoints),

@@ -34,7 +34,8 @@ TRUE_SUCCESS = "true success (sim)"
 @dataclass(frozen=True)
 class EvalInfo:
     """What was evaluated and how: report.md's header and the top of summary.json. `layouts`: the
-    case_seed the cases were drawn from and training's, when they differ (sim)."""
+    case_seed the cases were drawn from and training's, when they differ (sim). `operator_evaluators`:
+    evaluators who also teleoperated the training demonstrations (allowed by allow_operator_evaluators)."""
 
     run_dir: str
     task: str
@@ -50,6 +51,7 @@ class EvalInfo:
     time_limit_s: float | None = None
     heldout_trials: int = 0
     layouts: dict | None = None
+    operator_evaluators: list[str] = field(default_factory=list)
 
 
 def small_sample_note(n_per_case: int | None) -> str:
@@ -288,6 +290,9 @@ def _header(table: VPRTable, info: EvalInfo) -> list[str]:
     if table.success_per_checkpoint:
         lines.append(f"- {TRUE_SUCCESS}: trials the task's success predicate judged successful / trials; "
                      "the VPR differs from it where the evaluators err")
+    if info.operator_evaluators:
+        lines.append(f"- **evaluators who also teleoperated the training data** (allow_operator_evaluators=true): "
+                     f"{', '.join(info.operator_evaluators)}; the paper's protocol has others judge")
     if info.layouts:
         lines.append(f"- layouts: case_seed {info.layouts['case_seed']} "
                      f"(training used {info.layouts['training_case_seed']})")
