@@ -297,3 +297,20 @@ def test_camera_videos_stream_each_kept_tick_and_leave_nothing_when_discarded(tm
     dropped = CameraVideos(str(tmp_path / "dropped"), fps=10.0)
     dropped.add(tick(0), replaces_last=False)
     assert dropped.close(None) == {} and os.listdir(tmp_path / "dropped") == []
+
+
+def test_the_sim_gripper_reports_its_measured_or_its_commanded_pwm():
+    """gripper_state=measured reads the PWM back from the fingers (they lag a close command);
+    commanded reports the command itself, so the state does not show whether the fingers got there."""
+    reported = {}
+    for mode in ("measured", "commanded"):
+        cfg = compose_collect(["operator=t", "env.render=false", f"env.robot.gripper_state={mode}"])
+        with make_env(cfg.env, cfg.task) as env:
+            env.reset(case=0, seed=0)
+            close = np.r_[env.robot_state().eef_pose, env.robot.pwm.closed_us]
+            env.send_target(close)  # one tick: the fingers have only begun to close
+            reported[mode] = env.robot_state().gripper_pwm
+    assert reported["commanded"] == 2000.0 and reported["measured"] < 1999.0  # still closing after one tick
+    with pytest.raises(Exception, match="gripper_state: expected one of"):
+        cfg = compose_collect(["operator=t", "env.render=false", "env.robot.gripper_state=force"])
+        make_env(cfg.env, cfg.task)

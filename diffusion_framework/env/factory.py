@@ -95,7 +95,7 @@ def build_sim_env(*, task: TaskInfo, task_config, robot: SimArm, cameras: SimCam
     scene = SimScene(make_world(task_config, render, arm, rig))
     sim = scene.world.sim
     sim_robot = SimRobot(sim, arm.gripper_pwm, command_latency_s=settings.latency.robot_action_s,
-                         state_latency_s=settings.latency.robot_obs_s)
+                         state_latency_s=settings.latency.robot_obs_s, gripper_state=arm.gripper_state)
     return RobotEnv(sim_robot, rig.open(sim) if render else {}, SimClock(lambda: sim.time, sim_robot.step_until),
                     settings=settings, scene=scene, task=task, replay_buffer=replay_buffer, camera_setup=rig.setup)
 

@@ -128,6 +128,10 @@ class Simulation:
     def finger_opening(self) -> float:
         return float(np.mean(self.data.qpos[self._finger_qadr]))
 
+    def finger_target(self) -> float:
+        """The commanded per-finger opening (m), as `set_finger_opening` last set it."""
+        return float(np.mean(self.data.ctrl[self._finger_act]))
+
     def fingers_touch(self, name: str) -> bool:
         """Whether both fingers are in contact with object `name`."""
         geom = self.model.geom(f"{name}_geom").id

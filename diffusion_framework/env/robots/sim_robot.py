@@ -12,23 +12,34 @@ from diffusion_framework.sim.scene import FINGER_TRAVEL, PHYSICS_TIMESTEP
 from diffusion_framework.sim.simulation import Simulation
 
 
+GRIPPER_STATES = ("measured", "commanded")
+
+
 @dataclass
 class SimArm:
     """robot=sim: the simulated 2-finger arm in end-effector space (mocap target, slide-joint fingers).
-    `physics_timestep`: seconds per MuJoCo step; `gripper_pwm`: the servo range mapped onto the fingers."""
+    `physics_timestep`: seconds per MuJoCo step; `gripper_pwm`: the servo range mapped onto the fingers.
+    `gripper_state`: the PWM the state reports. `measured` (the default, which every figure in the
+    README was measured with): read back from the finger opening, so a held object shows as a PWM
+    short of closed. `commanded`: the PWM last commanded, as the paper's force-commanded gripper
+    reports it, so the state does not tell whether an object is held."""
 
     physics_timestep: float = PHYSICS_TIMESTEP
     gripper_pwm: GripperPWM = field(default_factory=GripperPWM)
+    gripper_state: str = "measured"
 
     def __post_init__(self):
         if not self.physics_timestep > 0:
             raise ValueError(f"env.robot.physics_timestep must be > 0 s, got {self.physics_timestep}")
+        if self.gripper_state not in GRIPPER_STATES:
+            raise ValueError(f"env.robot.gripper_state: expected one of {GRIPPER_STATES}, got {self.gripper_state!r}")
 
 
 class SimRobot(Robot):
     """Targets are interpolated linearly from the current target to the new one by `at_time`, like a
     real controller's trajectory interpolation. The reported PWM is read back from the finger position
-    (so a held object shows as a PWM short of fully closed).
+    (so a held object shows as a PWM short of fully closed), or with `gripper_state="commanded"` it is
+    the commanded one.
 
     `command_latency_s` makes the arm lag its commands as a real controller does: a command sent at
     s takes effect at s + latency, and reaches its target at `at_time` + latency. `state_latency_s`
@@ -39,7 +50,7 @@ class SimRobot(Robot):
     """
 
     def __init__(self, sim: Simulation, pwm: GripperPWM | None = None, command_latency_s: float = 0.0,
-                 state_latency_s: float = 0.0):
+                 state_latency_s: float = 0.0, gripper_state: str = "measured"):
         for name, value in (("command_latency_s", command_latency_s), ("state_latency_s", state_latency_s)):
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"SimRobot: {name} must be >= 0, got {value}")
@@ -47,6 +58,7 @@ class SimRobot(Robot):
         self.pwm = pwm or GripperPWM()
         self.command_latency_s = float(command_latency_s)
         self.state_latency_s = float(state_latency_s)
+        self.gripper_state = gripper_state
         self.connected = False
         self._delayed: deque[tuple[float, np.ndarray, float, float]] = deque()  # (apply_at, pose, pwm, at_time)
         # with a state latency: the states measured at each physics step, as far back as the latency
@@ -57,7 +69,8 @@ class SimRobot(Robot):
 
     def _measure(self) -> RobotState:
         pos, rotvec = self.sim.eef_pose()
-        closure = 1.0 - self.sim.finger_opening() / FINGER_TRAVEL
+        opening = self.sim.finger_target() if self.gripper_state == "commanded" else self.sim.finger_opening()
+        closure = 1.0 - opening / FINGER_TRAVEL
         return RobotState(self.sim.time, np.concatenate([pos, rotvec]), self.pwm.from_closure(closure))
 
     def get_state(self) -> RobotState:
