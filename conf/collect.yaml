@@ -6,7 +6,8 @@ defaults:
   - teleop: scripted
   - _self_
 
-operator: ???             # who collects; stored with every episode
+operator: ???             # who teleoperates; stored with every episode
+arranger: null            # who arranges each case (stored with every episode); null: the operator (the sim: sim)
 n_episodes: 10            # episodes to SAVE (discarded ones are retried on the same case)
 start_case: 0             # cases cycle start_case, start_case+1, ... modulo task.n_cases
 seed: 0                   # episode seeds (the scene's jitter, the expert's variation) derive from it

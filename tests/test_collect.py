@@ -42,8 +42,8 @@ def test_rendered_collection_matches_the_task_shape_meta(tmp_path, capsys):
     assert set(np.unique(ep["action"][:, 6])) == {1000.0, 2000.0}
     metas = [rb.episode_meta(i) for i in range(2)]
     assert [m["case"] for m in metas] == [4, 5]
-    assert all(m["operator"] == "alice" and m["task"] == "block_pick" and m["success"] is True
-               and m["camera_setup"] == "default" and m["fps"] == 10.0 for m in metas)
+    assert all(m["operator"] == "alice" and m["arranger"] == "sim" and m["task"] == "block_pick"
+               and m["success"] is True and m["camera_setup"] == "default" and m["fps"] == 10.0 for m in metas)
     rb.close()
     ds = EpisodeDataset(cfg.dataset_path, cfg.task.shape_meta, horizon=16, n_obs_steps=2, n_action_steps=8)
     item = ds[0]

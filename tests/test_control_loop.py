@@ -288,6 +288,7 @@ def test_collect_py_on_the_real_env_path_records_every_tick(tmp_path):
     rows = len(episode["action"])
     assert 15 <= rows <= 30  # about 2 s at 10 Hz
     assert meta["action_counts"]["executed"] == rows and meta["action_counts"]["dropped_stale"] == 0
+    assert meta["operator"] == meta["arranger"] == "alice"  # on hardware the operator arranges, unless arranger= says
     assert abs(np.median(np.diff(episode["timestamp"])) - 0.1) < 0.01
     assert episode["camera_0"].shape[1:] == (32, 32, 3)
     np.testing.assert_allclose(episode["action"][-1, 0] - episode["action"][0, 0], 0.03, atol=1e-6)  # three jogs

@@ -13,7 +13,7 @@ from diffusion_framework.data.replay_buffer import ReplayBuffer, is_image_key
 from diffusion_framework.data.sampler import SequenceSampler
 
 BufferSource = str | os.PathLike | ReplayBuffer
-FILTER_KEYS = ("operator", "case", "camera_setup", "task", "success")
+FILTER_KEYS = ("operator", "arranger", "case", "camera_setup", "task", "success")
 ACTION_KEY = "action"
 
 

@@ -215,7 +215,9 @@ def run_collect(cfg) -> CollectionSummary:
         teleop = make_teleop(cfg.teleop, env)
         if teleop.help():
             print(teleop.help())  # noqa: T201 - operator instructions
+        arranger = cfg.arranger or ("sim" if env.scene.simulated else str(cfg.operator))
         summary = collect(env, teleop, int(cfg.n_episodes), str(cfg.operator), start_case=int(cfg.start_case),
-                          seed=int(cfg.seed), progress=bool(cfg.progress), max_attempts=cfg.max_attempts)
+                          seed=int(cfg.seed), progress=bool(cfg.progress), max_attempts=cfg.max_attempts,
+                          extra_meta={"arranger": str(arranger)})
     print(summary.render())  # noqa: T201 - the CLI's result
     return summary
