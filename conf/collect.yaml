@@ -1,5 +1,5 @@
 # python collect.py env=sim task=pick_place teleop=scripted operator=alice n_episodes=100
-# human path: teleop=keyboard; another global camera placement: camera@env.cameras=sim_side
+# human path: teleop=keyboard; another global camera placement: camera@env.cameras=sim_side|sim_left|sim_low
 defaults:
   - env: sim
   - task: pick_place

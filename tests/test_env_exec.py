@@ -156,16 +156,19 @@ def test_sim_env_state_only_moves_the_arm_deterministically():
 
 
 def test_camera_setup_override_moves_the_global_camera_and_is_recorded():
-    images = {}
-    for setup in ("sim", "sim_side"):
+    images, setups = {}, ("sim", "sim_side", "sim_left", "sim_low")  # four named placements
+    for setup in setups:
         cfg = compose_collect(["operator=t", f"camera@env.cameras={setup}", "task.image_size=[32,32]"])
         with make_env(cfg.env, cfg.task) as env:
             obs = env.reset(case=0, seed=0)
             env.start_episode({"operator": "t"})
             assert env._recording.meta["camera_setup"] == cfg.env.cameras.setup
             images[setup] = obs
-    assert np.abs(images["sim"]["camera_0"].astype(int) - images["sim_side"]["camera_0"]).mean() > 5
-    np.testing.assert_array_equal(images["sim"]["camera_1"], images["sim_side"]["camera_1"])  # wrist unchanged
+    assert len({compose_collect(["operator=t", f"camera@env.cameras={s}"]).env.cameras.setup for s in setups}) == 4
+    for setup in setups[1:]:
+        assert np.abs(images["sim"]["camera_0"].astype(int) - images[setup]["camera_0"]).mean() > 5, setup
+        np.testing.assert_array_equal(images["sim"]["camera_1"], images[setup]["camera_1"])  # wrist unchanged
+        assert images[setup]["camera_0"].std() > 10, setup  # a scene, not a blank frame
 
 
 def test_factory_builds_the_keyboard_teleop_and_names_bad_types():
