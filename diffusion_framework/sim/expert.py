@@ -17,6 +17,9 @@ from diffusion_framework.sim.tasks.base import PlaceStep, Task
 CARRY_CLEARANCE = 0.07  # above the tallest thing on the table while carrying
 APPROACH_HEIGHT = 0.09  # above the grasp height before descending
 GRASP_DEPTH = 0.035  # a tall object is grasped this far below its top; a short one at its centre
+MIN_GRIP_HEIGHT = 0.02  # ... or lower, so that the fingers cover this much of a small object
+FINGERTIP_FLOOR = 0.005  # but the fingertips stay this far above the object's bottom
+FINGERTIP_BELOW_TCP = 0.002  # the fingertips' reach below the TCP (the finger geoms of sim/scene.py)
 TRAVEL_PHASES = ("approach", "carry", "home")  # moving between places, away from any contact
 
 
@@ -81,7 +84,9 @@ class ScriptedExpert:
     @staticmethod
     def _grasp_z_offset(obj) -> float:
         """TCP height above the object's centre at the grasp."""
-        return max(0.0, obj.half_height - GRASP_DEPTH)
+        h = obj.half_height
+        covering = min(0.0, h + FINGERTIP_BELOW_TCP - MIN_GRIP_HEIGHT)
+        return max(h - GRASP_DEPTH, covering, FINGERTIP_FLOOR + FINGERTIP_BELOW_TCP - h)
 
     def _place_z(self, sim, step: PlaceStep) -> float:
         rec, obj = sim.object_spec(step.receptacle), sim.object_spec(step.obj)
