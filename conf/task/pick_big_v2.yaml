@@ -1,0 +1,23 @@
+# PickBigV2 (Table I): out of four candidates pick the largest cubes from two and place them on a plate.
+# Sim twin: four same-coloured cubes of clearly different sizes; the largest onto the plate, the others off it.
+name: pick_big_v2
+dataset_path: data/pick_big_v2.zarr
+image_size: [96, 96]          # H, W of both cameras, as recorded and as trained
+shape_meta:
+  obs:
+    camera_0: {type: rgb}     # global view; shape (3, *image_size)
+    camera_1: {type: rgb}     # wrist view
+    state: {type: low_dim, keys: [robot_eef_pose, robot_gripper_pwm], shape: [7]}
+  action: {shape: [7]}        # target eef pose (x y z ox oy oz) + gripper PWM
+n_cases: 12                   # the paper's cases (initial layouts)
+time_limit_s: 25              # an episode or trial ends after this long (~2x the expert's episode)
+paper:                        # Table I (shared/paper/table1_tasks.csv)
+  n_demos: 240
+  n_cases: 12
+  avg_length_s: 12.00
+  description: out of four candidates pick the largest cubes from two and place them on a plate
+sim:                          # the simulated twin
+  task: pick_big_v2           # name in diffusion_framework.sim.tasks
+  case_seed: 0                # the 12 cases (initial layouts) derive from it
+  jitter_m: 0.01              # per-episode placement noise around the case layout (m)
+  jitter_yaw: 0.15            # ... and yaw noise (rad)

@@ -1,0 +1,23 @@
+# WhichCube (Table I): place three pink cubes onto their corresponding identity cards.
+# Sim twin: three pink cubes of three sizes, each onto the card sized for it (diffusion_framework/sim/tasks/which_cube.py).
+name: which_cube
+dataset_path: data/which_cube.zarr
+image_size: [96, 96]          # H, W of both cameras, as recorded and as trained
+shape_meta:
+  obs:
+    camera_0: {type: rgb}     # global view; shape (3, *image_size)
+    camera_1: {type: rgb}     # wrist view
+    state: {type: low_dim, keys: [robot_eef_pose, robot_gripper_pwm], shape: [7]}
+  action: {shape: [7]}        # target eef pose (x y z ox oy oz) + gripper PWM
+n_cases: 10                   # the paper's cases (initial layouts)
+time_limit_s: 60              # an episode or trial ends after this long (~2x the expert's episode)
+paper:                        # Table I (shared/paper/table1_tasks.csv)
+  n_demos: 80
+  n_cases: 10
+  avg_length_s: 29.69
+  description: place three pink cubes onto their corresponding identity cards
+sim:                          # the simulated twin
+  task: which_cube            # name in diffusion_framework.sim.tasks
+  case_seed: 0                # the 10 cases (initial layouts) derive from it
+  jitter_m: 0.01              # per-episode placement noise around the case layout (m)
+  jitter_yaw: 0.15            # ... and yaw noise (rad)
