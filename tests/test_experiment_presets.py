@@ -66,3 +66,12 @@ def test_parameter_groups_keep_biases_norms_and_position_embeddings_from_decay()
     assert {"denoiser.action_pos", "denoiser.cond_pos", "denoiser.norm.weight", "denoiser.head.bias"} <= skipped
     total = sum(len(g["params"]) for g in (encoder, decay, no_decay))
     assert total == len(list(model.parameters()))  # every parameter in exactly one group
+
+
+def test_demo_scaling_trains_each_task_on_its_papers_demo_count():
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        sweep = compose(config_name="train", overrides=["experiment=demo_scaling"], return_hydra_config=True)
+    assert str(sweep.hydra.sweeper.params.task) == "pick_small,pick_big,pick_big_v2"
+    counts = {task: compose_train(["experiment=demo_scaling", f"task={task}"]).dataset.max_episodes
+              for task in ("pick_small", "pick_big", "pick_big_v2")}
+    assert counts == {"pick_small": 60, "pick_big": 120, "pick_big_v2": 240}

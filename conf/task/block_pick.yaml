@@ -10,6 +10,11 @@ shape_meta:
   action: {shape: [7]}
 n_cases: 10
 time_limit_s: 40
+paper:                        # Table I (shared/paper/table1_tasks.csv)
+  n_demos: 330
+  n_cases: 10
+  avg_length_s: 24.02
+  description: pick the red cube to the red plate then the green cube to the left plate
 sim:
   task: block_pick
   case_seed: 0                # the 10 cases (initial layouts) derive from it

@@ -10,6 +10,11 @@ shape_meta:
   action: {shape: [7]}        # target eef pose (x y z ox oy oz) + gripper PWM
 n_cases: 10                   # the task's cases (initial layouts), on hardware as in the simulation
 time_limit_s: 25              # an episode or trial ends after this long
+paper:                        # Table I (shared/paper/table1_tasks.csv)
+  n_demos: 280
+  n_cases: 10
+  avg_length_s: 16.35
+  description: grab a bottle and place it into a paper plate receptacle
 sim:                          # the simulated twin
   task: pick_place            # name in diffusion_framework.sim.tasks
   case_seed: 0                # the 10 cases (initial layouts) derive from it
