@@ -17,6 +17,8 @@ from diffusion_framework.sim.tasks.base import PlaceStep, Task
 CARRY_CLEARANCE = 0.07  # above the tallest thing on the table while carrying
 APPROACH_HEIGHT = 0.09  # above the grasp height before descending
 GRASP_DEPTH = 0.035  # a tall object is grasped this far below its top; a short one at its centre
+PLACE_SPREAD = 0.015  # placements land up to this far (per axis) off the receptacle's centre ...
+PLACE_SPREAD_SHARE = 0.25  # ... or this share of its radius (size[0]) when that is less (stacking)
 TRAVEL_PHASES = ("approach", "carry", "home")  # moving between places, away from any contact
 
 
@@ -37,7 +39,8 @@ def _wrap_grasp_yaw(obj_yaw: float, symmetry: float) -> float:
 
 
 class ScriptedExpert:
-    """Drives a `Simulation` through `task.steps`; call `act(sim, dt)` once per control tick."""
+    """Drives a `Simulation` through `task.steps_in(sim)`, read from the scene at the first tick;
+    call `act(sim, dt)` once per control tick."""
 
     def __init__(self, task: Task, rng: np.random.Generator, return_home: bool = True):
         self.task = task
@@ -47,9 +50,8 @@ class ScriptedExpert:
         self.yaw_rate = rng.uniform(1.2, 2.0)  # rad/s
         self.wobble_scale = rng.uniform(0.001, 0.003)
         self._wobble = np.zeros(3)
-        self._plan = [phase for step in task.steps for phase in self._step_phases(step)]
-        if return_home:  # else the demonstration ends with the arm raised above the last placement
-            self._plan.append(("home", None))
+        self.return_home = return_home  # else the demonstration ends raised above the last placement
+        self._plan: list | None = None
         self._i = 0
         self._timer = 0.0
         self._pos: np.ndarray | None = None
@@ -58,15 +60,21 @@ class ScriptedExpert:
 
     def _step_phases(self, step: PlaceStep):
         grasp_off = self.rng.uniform(-0.004, 0.004, 2)
-        place_off = self.rng.uniform(-0.015, 0.015, 2)
+        rec = next(o for o in self.task.objects if o.name == step.receptacle)
+        spread = min(PLACE_SPREAD, PLACE_SPREAD_SHARE * rec.size[0])
+        place_off = self.rng.uniform(-spread, spread, 2)
         ctx = {"step": step, "grasp_off": grasp_off, "place_off": place_off,
                "close_wait": self.rng.uniform(0.45, 0.8), "open_wait": self.rng.uniform(0.3, 0.6),
                "round_yaw": self.rng.uniform(-0.5, 0.5)}
         return [(p, ctx) for p in ("approach", "descend", "close", "lift", "carry", "lower", "open", "retreat")]
 
+    def _make_plan(self, sim) -> list:
+        plan = [phase for step in self.task.steps_in(sim) for phase in self._step_phases(step)]
+        return plan + [("home", None)] if self.return_home else plan
+
     @property
     def done(self) -> bool:
-        return self._i >= len(self._plan)
+        return self._plan is not None and self._i >= len(self._plan)
 
     # ---- geometry -----------------------------------------------------------------------------
     def _grasp_z(self, sim, name: str) -> float:
@@ -109,7 +117,8 @@ class ScriptedExpert:
         return abs(d) < 0.02
 
     def act(self, sim, dt: float) -> ExpertCommand:
-        if self._pos is None:
+        if self._plan is None:
+            self._plan = self._make_plan(sim)
             pos, rotvec = sim.eef_pose()
             self._pos, self._yaw = pos.copy(), float(rotvec[2])
         if not self.done:

@@ -1,8 +1,9 @@
 """Task = objects + seeded cases (initial conditions) + a sequence of pick-and-place steps.
 
 A concrete task declares `objects`, `steps` (object -> receptacle, in order) and `sample_layout`;
-the scripted expert and the success predicate follow from the steps, so a new task is one small
-file plus one config.
+the scripted expert and the success predicate follow from the steps (`steps_in(sim)`, which a task
+whose steps depend on what the scene shows overrides), so a new task is one small file plus one
+config.
 """
 from __future__ import annotations
 
@@ -72,8 +73,12 @@ class Task(ABC):
         resting = abs((p[2] - obj.half_height) - (r[2] + rec.half_height)) < 0.015
         return bool(inside and resting and sim.object_upright(step.obj) > 0.8 and not sim.fingers_touch(step.obj))
 
+    def steps_in(self, sim) -> tuple[PlaceStep, ...]:
+        """The steps for the scene as it stands: `steps`, unless a task's steps depend on what it shows."""
+        return self.steps
+
     def is_success(self, sim) -> bool:
-        return all(self.step_done(sim, s) for s in self.steps)
+        return all(self.step_done(sim, s) for s in self.steps_in(sim))
 
 
 def sample_separated(rng: np.random.Generator, names_min_dist: list[tuple[str, float]], low, high,

@@ -1,0 +1,22 @@
+# CupStack (Table I): stack the purple cup onto the blue one, then the unpainted cup on top.
+name: cup_stack
+dataset_path: data/cup_stack.zarr
+image_size: [96, 96]
+shape_meta:
+  obs:
+    camera_0: {type: rgb}
+    camera_1: {type: rgb}
+    state: {type: low_dim, keys: [robot_eef_pose, robot_gripper_pwm], shape: [7]}
+  action: {shape: [7]}
+n_cases: 10
+time_limit_s: 40              # the scripted expert takes 19 s on average (26 s at most in 200 episodes)
+sim:
+  task: cup_stack
+  case_seed: 0                # the 10 cases (initial layouts) derive from it
+  jitter_m: 0.01              # per-episode placement noise around the case layout (m)
+  jitter_yaw: 0.15            # ... and yaw noise (rad)
+paper:                        # Table I (/work/shared/paper/table1_tasks.csv)
+  n_demos: 200
+  n_cases: 10
+  avg_length_s: 28.49
+  description: stack the purple cup onto the blue one then the unpainted cup on top
