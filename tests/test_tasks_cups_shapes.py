@@ -5,10 +5,11 @@ import pytest
 
 from diffusion_framework.data.replay_buffer import ReplayBuffer
 from diffusion_framework.env.collection import run_collect
+from diffusion_framework.sim.tasks.shape_distinguish import CARDS, MATCH
 from diffusion_framework.sim.world import run_expert_episode
 from helpers_env import compose_collect, sim_world
 
-TASKS = ["cup_stack"]
+TASKS = ["cup_stack", "shape_distinguish"]
 
 
 def settle(sim, seconds=0.5):
@@ -49,6 +50,54 @@ def test_cup_stack_needs_the_tower_in_order():
     world.sim.set_object_pose("unpainted_cup", (-0.1, -0.1))  # second step undone
     settle(world.sim)
     assert not world.is_success()
+
+
+def put_on_plate(sim, name, offset=(0.0, 0.0)):
+    plate = sim.object_pos("plate")
+    top = plate[2] + sim.object_spec("plate").half_height
+    sim.set_object_pose(name, (*(plate[:2] + offset), top + sim.object_spec(name).half_height + 0.001), 0.0)
+    settle(sim)
+
+
+def test_shape_distinguish_needs_the_matching_shape_alone_on_the_plate():
+    world = sim_world("shape_distinguish")
+    world.reset(0, seed=0)
+    task, sim = world.task, world.sim
+    match = MATCH[task.shown_shape(sim)]
+    wrong = next(f for f in MATCH.values() if f != match)
+    assert not world.is_success()
+    put_on_plate(sim, wrong)
+    assert not world.is_success()
+    put_on_plate(sim, match, offset=(0.0, -0.035))
+    assert not world.is_success()  # the wrong shape is still on the plate
+    sim.set_object_pose(wrong, (-0.12, 0.22))
+    put_on_plate(sim, match)
+    assert world.is_success()
+
+
+def test_cases_show_different_cards_and_the_spare_cards_stay_hidden():
+    world = sim_world("shape_distinguish", "task.image_size=[32,32]", render=True)
+    task, sim = world.task, world.sim
+    shown = []
+    for case in range(task.n_cases):
+        world.reset(case, seed=0)
+        shown.append(task.shown_shape(sim))
+    assert set(shown) == {"circle", "square", "rectangle"}  # the policy has to look at the card
+    a, b = 0, shown.index(next(s for s in shown if s != shown[0]))
+    images = {}
+    for case in (a, b):
+        world.reset(case, seed=0)
+        images[case] = {c: sim.render(c).copy() for c in ("camera_0", "camera_1")}
+        hidden = [c for c in CARDS if c != f"card_{shown[case]}"]
+        for card in hidden:  # the spare cards under the plate: taking them away changes no pixel
+            sim.data.qpos[sim._obj_qadr[card] + 2] = -1.0
+        mujoco.mj_forward(sim.model, sim.data)
+        assert all(np.array_equal(sim.render(c), images[case][c]) for c in ("camera_0", "camera_1"))
+        sim.set_object_pose(f"card_{shown[case]}", (0.0, 0.0, -1.0))  # ... while the shown card shows
+        mujoco.mj_forward(sim.model, sim.data)
+        assert not np.array_equal(sim.render("camera_0"), images[case]["camera_0"])
+    assert not np.array_equal(images[a]["camera_0"], images[b]["camera_0"])
+    world.close()
 
 
 def test_cup_stack_renders_both_cameras():

@@ -1,0 +1,22 @@
+# ShapeDistinguish (Table I): put the foam shape matching the drawn card onto the plate.
+name: shape_distinguish
+dataset_path: data/shape_distinguish.zarr
+image_size: [96, 96]
+shape_meta:
+  obs:
+    camera_0: {type: rgb}
+    camera_1: {type: rgb}
+    state: {type: low_dim, keys: [robot_eef_pose, robot_gripper_pwm], shape: [7]}
+  action: {shape: [7]}
+n_cases: 10
+time_limit_s: 25              # the scripted expert takes 10 s on average (14 s at most in 200 episodes)
+sim:
+  task: shape_distinguish
+  case_seed: 0                # the 10 cases (shown card and layout) derive from it
+  jitter_m: 0.01              # per-episode placement noise around the case layout (m)
+  jitter_yaw: 0.15            # ... and yaw noise (rad)
+paper:                        # Table I (/work/shared/paper/table1_tasks.csv)
+  n_demos: 120
+  n_cases: 10
+  avg_length_s: 12.73
+  description: select the foam shape matching the drawn shape and transfer it
