@@ -81,15 +81,29 @@ class ScriptedExpert:
     @staticmethod
     def _grasp_z_offset(obj) -> float:
         """TCP height above the object's centre at the grasp."""
+        if obj.grasp_point is not None:
+            return obj.grasp_point[2]
         return max(0.0, obj.half_height - GRASP_DEPTH)
+
+    @staticmethod
+    def _grasp_xy(sim, name: str) -> np.ndarray:
+        """Where the TCP grasps object `name` (its centre unless it declares a grasp point)."""
+        gp, xy = sim.object_spec(name).grasp_point, sim.object_pos(name)[:2]
+        if gp is None:
+            return xy
+        c, s = np.cos(sim.object_yaw(name)), np.sin(sim.object_yaw(name))
+        return xy + np.array([c * gp[0] - s * gp[1], s * gp[0] + c * gp[1]])
+
 
     def _place_z(self, sim, step: PlaceStep) -> float:
         rec, obj = sim.object_spec(step.receptacle), sim.object_spec(step.obj)
-        top = sim.object_pos(step.receptacle)[2] + rec.half_height
+        top = sim.object_pos(step.receptacle)[2] + rec.half_height - rec.insert_depth
         return top + obj.half_height + self._grasp_z_offset(obj) + 0.006
 
     @staticmethod
     def _object_grasp_yaw(sim, name: str, ctx: dict) -> float:
+        if sim.object_spec(name).grasp_point is not None:  # fingers close along the object's y axis
+            return _wrap_grasp_yaw(sim.object_yaw(name), np.pi)
         if sim.object_spec(name).kind == "box":
             return _wrap_grasp_yaw(sim.object_yaw(name), np.pi / 2)
         return ctx["round_yaw"]  # round objects: any yaw works; a person picks one
@@ -137,15 +151,14 @@ class ScriptedExpert:
         step = ctx["step"] if ctx else None
         reached = False
         if phase == "approach":
-            obj = sim.object_pos(step.obj)
-            goal = np.array([*(obj[:2] + ctx["grasp_off"]), self._grasp_z(sim, step.obj) + APPROACH_HEIGHT])
+            goal = np.array([*(self._grasp_xy(sim, step.obj) + ctx["grasp_off"]),
+                             self._grasp_z(sim, step.obj) + APPROACH_HEIGHT])
             goal[2] = max(goal[2], self._pos[2]) if np.linalg.norm(goal[:2] - self._pos[:2]) > 0.03 else goal[2]
             self._close = 0.0
             turned = self._turn(self._object_grasp_yaw(sim, step.obj, ctx), dt)
             reached = self._move(goal, self.speed, dt) and turned
         elif phase == "descend":
-            obj = sim.object_pos(step.obj)
-            goal = np.array([*(obj[:2] + ctx["grasp_off"]), self._grasp_z(sim, step.obj)])
+            goal = np.array([*(self._grasp_xy(sim, step.obj) + ctx["grasp_off"]), self._grasp_z(sim, step.obj)])
             self._turn(self._object_grasp_yaw(sim, step.obj, ctx), dt)
             reached = self._move(goal, self.slow_speed, dt, tol=0.002)
         elif phase in ("close", "open"):
@@ -156,8 +169,9 @@ class ScriptedExpert:
             goal = np.array([*self._pos[:2], self._carry_z(sim, step)])
             reached = self._move(goal, self.slow_speed, dt)
         elif phase == "carry":
-            rec = sim.object_pos(step.receptacle)
-            goal = np.array([*(rec[:2] + ctx["place_off"]), self._carry_z(sim, step)])
+            held_off = self._grasp_xy(sim, step.obj) - sim.object_pos(step.obj)[:2]  # 0 unless a grasp point
+            rec = sim.object_pos(step.receptacle)[:2] + held_off
+            goal = np.array([*(rec + ctx["place_off"]), self._carry_z(sim, step)])
             reached = self._move(goal, self.speed, dt)
         elif phase == "lower":
             goal = np.array([*self._pos[:2], self._place_z(sim, step)])

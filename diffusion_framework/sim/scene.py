@@ -19,9 +19,66 @@ FINGER_HALF_THICKNESS = 0.006
 PALM_HEIGHT = 0.075  # palm centre above the TCP
 
 
+def _geom_half_height(kind: str, size, where: str) -> float:
+    """Half the vertical extent of an upright geom of MuJoCo type `kind` with `size`."""
+    if kind == "box":
+        return size[2]
+    if kind in ("cylinder", "capsule"):
+        return size[1] + (size[0] if kind == "capsule" else 0.0)
+    if kind == "sphere":
+        return size[0]
+    raise ValueError(f"{where}: unsupported kind {kind!r} (box, cylinder, capsule, sphere)")
+
+
+@dataclass(frozen=True)
+class Part:
+    """One geom of a compound object. `pos` is in the object's drawing frame (z up from any datum);
+    a part turns only about z (`yaw`, degrees). A capsule may instead span `fromto` (two points)."""
+
+    kind: str
+    size: tuple[float, ...]
+    pos: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    yaw: float = 0.0
+    fromto: tuple[float, ...] | None = None
+    rgba: tuple[float, float, float, float] | None = None  # None: the object's colour
+
+    def z_range(self) -> tuple[float, float]:
+        if self.fromto is not None:
+            zs = (self.fromto[2], self.fromto[5])
+            return min(zs) - self.size[0], max(zs) + self.size[0]
+        h = _geom_half_height(self.kind, self.size, "part")
+        return self.pos[2] - h, self.pos[2] + h
+
+
+def ring_parts(radius: float, tube: float, n: int = 16, z: float | None = None,
+               rgba: tuple[float, float, float, float] | None = None) -> tuple[Part, ...]:
+    """A torus of centre-line `radius` and tube radius `tube` as `n` capsules, lying flat at height `z`
+    (default: resting on z = 0)."""
+    z = tube if z is None else z
+    a = np.linspace(0.0, 2 * np.pi, n + 1)
+    pts = np.stack([radius * np.cos(a), radius * np.sin(a)], axis=1)
+    return tuple(Part("capsule", (tube,), fromto=(*pts[i], z, *pts[i + 1], z), rgba=rgba) for i in range(n))
+
+
+def band_parts(radius: float, thickness: float, height: float, n: int = 16,
+               rgba: tuple[float, float, float, float] | None = None) -> tuple[Part, ...]:
+    """A flat ring (a short tube wall of mean `radius`, wall `thickness`, `height`) as `n` boxes standing
+    on z = 0; the first faces the +x axis. Flat faces give a two-finger pinch a firm hold."""
+    half_len = radius * np.tan(np.pi / n)  # neighbours meet at the mean radius; no corner stands proud
+    a = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+    return tuple(Part("box", (half_len, thickness / 2, height / 2), pos=(radius * np.cos(t), radius * np.sin(t), height / 2),
+                      yaw=float(np.degrees(t)) + 90.0, rgba=rgba) for t in a)
+
+
 @dataclass(frozen=True)
 class ObjectSpec:
-    """A free-floating task object. `kind` is a MuJoCo geom type: box, cylinder, capsule, sphere."""
+    """A task object: one geom of MuJoCo type `kind` (box, cylinder, capsule, sphere), or with
+    `kind="compound"` the geoms `parts`. Free-floating unless `fixed` (welded where it is placed).
+
+    `grasp_point`: where the TCP grasps it, in the object frame, the fingers closing along the
+    object's y axis; None: on the centre line (the expert picks the height and yaw).
+    `insert_depth`: as a receptacle, how far below its top a placed object is let go (a peg).
+    """
 
     name: str
     kind: str
@@ -29,17 +86,29 @@ class ObjectSpec:
     rgba: tuple[float, float, float, float]
     mass: float = 0.1
     friction: tuple[float, float, float] = (1.2, 0.02, 0.001)
+    parts: tuple[Part, ...] = ()
+    fixed: bool = False
+    grasp_point: tuple[float, float, float] | None = None
+    insert_depth: float = 0.0
 
     @property
     def half_height(self) -> float:
         """Height of the object's centre above the table when it stands upright."""
-        if self.kind == "box":
-            return self.size[2]
-        if self.kind in ("cylinder", "capsule"):
-            return self.size[1] + (self.size[0] if self.kind == "capsule" else 0.0)
-        if self.kind == "sphere":
-            return self.size[0]
-        raise ValueError(f"object {self.name!r}: unsupported kind {self.kind!r} (box, cylinder, capsule, sphere)")
+        if self.kind == "compound":
+            low, high = self._parts_z()
+            return (high - low) / 2
+        return _geom_half_height(self.kind, self.size, f"object {self.name!r}")
+
+    def _parts_z(self) -> tuple[float, float]:
+        if not self.parts:
+            raise ValueError(f"object {self.name!r}: a compound object needs parts")
+        ranges = [p.z_range() for p in self.parts]
+        return min(r[0] for r in ranges), max(r[1] for r in ranges)
+
+    @property
+    def centre_z(self) -> float:
+        """Height of the body frame in the parts' drawing frame (the middle of their extent)."""
+        return sum(self._parts_z()) / 2
 
 
 @dataclass
@@ -77,14 +146,32 @@ def look_at_xyaxes(pos, lookat) -> np.ndarray:
     return np.concatenate([right, up])
 
 
+def _geom_xml(obj: ObjectSpec) -> str:
+    common = f'friction="{_fmt(obj.friction)}" condim="4" solref="0.004 1"'
+    if obj.kind != "compound":
+        return f"""
+      <geom name="{obj.name}_geom" type="{obj.kind}" size="{_fmt(obj.size)}" rgba="{_fmt(obj.rgba)}"
+            mass="{obj.mass}" {common}/>"""
+    mass, dz = obj.mass / len(obj.parts), obj.centre_z
+    geoms = []
+    for i, p in enumerate(obj.parts):
+        if p.fromto is not None:
+            where = f'fromto="{_fmt(np.subtract(p.fromto, (0, 0, dz, 0, 0, dz)))}"'
+        else:
+            where = f'pos="{_fmt(np.subtract(p.pos, (0, 0, dz)))}" euler="0 0 {p.yaw:.6g}"'
+        geoms.append(f"""
+      <geom name="{obj.name}_part{i}" type="{p.kind}" size="{_fmt(p.size)}" {where}
+            rgba="{_fmt(p.rgba or obj.rgba)}" mass="{mass:.6g}" {common}/>""")
+    return "".join(geoms)
+
+
 def _object_xml(obj: ObjectSpec, index: int) -> str:
     # parked out of the way; tasks place objects in Simulation.reset
     park = (0.3 + 0.1 * index, 0.45, obj.half_height + 0.001)
+    joint = "" if obj.fixed else f"""
+      <freejoint name="{obj.name}_joint"/>"""
     return f"""
-    <body name="{obj.name}" pos="{_fmt(park)}">
-      <freejoint name="{obj.name}_joint"/>
-      <geom name="{obj.name}_geom" type="{obj.kind}" size="{_fmt(obj.size)}" rgba="{_fmt(obj.rgba)}"
-            mass="{obj.mass}" friction="{_fmt(obj.friction)}" condim="4" solref="0.004 1"/>
+    <body name="{obj.name}" pos="{_fmt(park)}">{joint}{_geom_xml(obj)}
     </body>"""
 
 

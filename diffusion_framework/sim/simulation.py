@@ -34,7 +34,7 @@ class Simulation:
         self._finger_qadr = [self.model.joint(f"finger_{s}_joint").qposadr[0] for s in ("left", "right")]
         self._finger_act = [self.model.actuator(f"finger_{s}_act").id for s in ("left", "right")]
         self._objects = {o.name: o for o in spec.objects}
-        self._obj_qadr = {o.name: self.model.joint(f"{o.name}_joint").qposadr[0] for o in spec.objects}
+        self._obj_qadr = {o.name: self.model.joint(f"{o.name}_joint").qposadr[0] for o in spec.objects if not o.fixed}
         self.reset()
 
     # ---- time and stepping -------------------------------------------------------------------
@@ -76,10 +76,17 @@ class Simulation:
         self.data.time = 0.0
 
     def set_object_pose(self, name: str, pos, yaw: float = 0.0) -> None:
-        if name not in self._obj_qadr:
-            raise KeyError(f"unknown object {name!r}; the scene has {sorted(self._obj_qadr)}")
-        adr = self._obj_qadr[name]
+        """Place object `name` at `pos` (xy: standing on the table) with `yaw`; a fixed object's weld
+        moves there (its world pose updates at the next physics step or `mj_forward`)."""
+        if name not in self._objects:
+            raise KeyError(f"unknown object {name!r}; the scene has {sorted(self._objects)}")
         z = self._objects[name].half_height + 0.0005 if len(pos) == 2 else pos[2]
+        if self._objects[name].fixed:
+            body = self.model.body(name).id
+            self.model.body_pos[body] = [pos[0], pos[1], z]
+            self.model.body_quat[body] = yaw_to_quat(yaw)
+            return
+        adr = self._obj_qadr[name]
         self.data.qpos[adr:adr + 3] = [pos[0], pos[1], z]
         self.data.qpos[adr + 3:adr + 7] = yaw_to_quat(yaw)
 
@@ -129,13 +136,13 @@ class Simulation:
         return float(np.mean(self.data.qpos[self._finger_qadr]))
 
     def fingers_touch(self, name: str) -> bool:
-        """Whether both fingers are in contact with object `name`."""
-        geom = self.model.geom(f"{name}_geom").id
+        """Whether both fingers are in contact with (any geom of) object `name`."""
+        body = self.model.body(name).id
         fingers = {self.model.geom("finger_left_geom").id, self.model.geom("finger_right_geom").id}
         touching = set()
         for c in self.data.contact[: self.data.ncon]:
             pair = {int(c.geom1), int(c.geom2)}
-            if geom in pair:
+            if body in (self.model.geom_bodyid[c.geom1], self.model.geom_bodyid[c.geom2]):
                 touching |= pair & fingers
         return touching == fingers
 
