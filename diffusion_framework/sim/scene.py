@@ -62,11 +62,12 @@ def ring_parts(radius: float, tube: float, n: int = 16, z: float | None = None,
 
 def band_parts(radius: float, thickness: float, height: float, n: int = 16,
                rgba: tuple[float, float, float, float] | None = None) -> tuple[Part, ...]:
-    """A flat ring (a short tube wall of mean `radius`, wall `thickness`, `height`) as `n` boxes standing
-    on z = 0; the first faces the +x axis. Flat faces give a two-finger pinch a firm hold."""
+    """A band-shaped ring (a short tube of mean `radius`, wall `thickness`, `height`) as `n` boxes
+    standing on z = 0, the first centred on the +x axis. Flat faces give a two-finger pinch a firm hold."""
     half_len = radius * np.tan(np.pi / n)  # neighbours meet at the mean radius; no corner stands proud
     a = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
-    return tuple(Part("box", (half_len, thickness / 2, height / 2), pos=(radius * np.cos(t), radius * np.sin(t), height / 2),
+    return tuple(Part("box", (half_len, thickness / 2, height / 2),
+                      pos=(radius * np.cos(t), radius * np.sin(t), height / 2),
                       yaw=float(np.degrees(t)) + 90.0, rgba=rgba) for t in a)
 
 
