@@ -21,7 +21,8 @@ MIN_GRIP_HEIGHT = 0.02  # ... or lower, so that the fingers cover this much of a
 FINGERTIP_FLOOR = 0.005  # but the fingertips stay this far above the object's bottom
 FINGERTIP_BELOW_TCP = 0.002  # the fingertips' reach below the TCP (the finger geoms of sim/scene.py)
 PLACE_SPREAD = 0.015  # placements land up to this far (per axis) off the receptacle's centre ...
-PLACE_SPREAD_SHARE = 0.25  # ... or this share of its radius (size[0]) when that is less (stacking)
+PLACE_SPREAD_SHARE = 0.25  # ... or this share of its radius (size[0]) when that is less (stacking);
+#   a compound receptacle (a hoop, a peg) takes PLACE_SPREAD, what its task was tuned with
 TRAVEL_PHASES = ("approach", "carry", "home")  # moving between places, away from any contact
 
 
@@ -64,7 +65,7 @@ class ScriptedExpert:
     def _step_phases(self, step: PlaceStep):
         grasp_off = self.rng.uniform(-0.004, 0.004, 2)
         rec = next(o for o in self.task.objects if o.name == step.receptacle)
-        spread = min(PLACE_SPREAD, PLACE_SPREAD_SHARE * rec.size[0])
+        spread = PLACE_SPREAD if rec.kind == "compound" else min(PLACE_SPREAD, PLACE_SPREAD_SHARE * rec.size[0])
         place_off = self.rng.uniform(-spread, spread, 2)
         ctx = {"step": step, "grasp_off": grasp_off, "place_off": place_off,
                "close_wait": self.rng.uniform(0.45, 0.8), "open_wait": self.rng.uniform(0.3, 0.6),
