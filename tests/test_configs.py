@@ -1,6 +1,5 @@
 """Typed configs: every component is composed onto its schema, whose defaults are their only copy;
 misspelt keys and wrong types fail when the config is composed, values when it is built."""
-import os
 import shutil
 from dataclasses import MISSING, fields, is_dataclass
 
@@ -138,15 +137,3 @@ def test_teleops_and_ballots_are_built_from_their_targets():
     assert isinstance(ballot, SimBallot) and ballot.error_rates == {"ann": 0.05, "bob": 0.5}
     with pytest.raises(ValueError, match="unknown evaluators"):
         make_ballot(compose_config("eval_real", ["run_dir=x", "+ballot.error_rates.zed=0.5"]).ballot, panel)
-
-
-def test_every_task_carries_the_papers_facts_and_its_cases():
-    import glob
-
-    names = sorted(os.path.basename(p)[:-5] for p in glob.glob(f"{CONF_DIR}/task/*.yaml"))
-    assert {"pick_place", "block_pick", "pick_small", "pick_big", "pick_big_v2", "which_cube"} <= set(names)
-    for name in names:
-        task = compose_config("collect", ["operator=t", f"task={name}"]).task
-        assert task.name == name and task.sim.task == name, name
-        assert task.n_cases == task.paper.n_cases and task.paper.n_demos > 0 and task.paper.avg_length_s > 0, name
-        assert task.time_limit_s > task.paper.avg_length_s and task.paper.description, name

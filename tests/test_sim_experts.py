@@ -1,18 +1,59 @@
-"""Each task's scripted expert succeeds in >= 95% of 50 seeded episodes (state-only simulation).
-
-Marked slow (~10-30 s per task on the shared CPUs); it still runs in CI.
-"""
+"""What every one of the paper's ten tasks must do: carry Table I's facts, render both cameras, collect
+with injected noise, and have a scripted expert that succeeds in >= 95% of 200 seeded episodes
+(state-only; marked slow, ~40-150 s per task on the shared CPUs; it still runs in CI)."""
 import pytest
 
+from diffusion_framework.data.contract import CAMERA_KEYS
+from diffusion_framework.data.replay_buffer import ReplayBuffer
+from diffusion_framework.env.collection import run_collect
 from diffusion_framework.sim.world import run_expert_episode
-from helpers_env import sim_world
+from helpers_env import compose_collect, sim_world, task_config
+
+# Table I (shared/paper/table1_tasks.csv): task -> (cases, demos, mean demonstration length in s)
+TABLE1 = {"pick_place": (10, 280, 16.35), "block_pick": (10, 330, 24.02), "basketball": (2, 100, 22.07),
+          "ring_toss": (10, 100, 40.28), "cup_stack": (10, 200, 28.49), "shape_distinguish": (10, 120, 12.73),
+          "which_cube": (10, 80, 29.69), "pick_small": (6, 60, 11.93), "pick_big": (6, 120, 11.88),
+          "pick_big_v2": (12, 240, 12.00)}
+
+
+@pytest.mark.parametrize("task", TABLE1)
+def test_the_config_carries_the_papers_facts(task):
+    cfg = task_config(task)
+    cases, demos, length_s = TABLE1[task]
+    assert cfg.n_cases == cfg.paper.n_cases == cases and cfg.paper.n_demos == demos
+    assert cfg.paper.avg_length_s == pytest.approx(length_s) and cfg.time_limit_s > length_s
+    assert cfg.dataset_path == f"data/{task}.zarr" and cfg.name == cfg.sim.task == task
+
+
+@pytest.mark.parametrize("task", TABLE1)
+def test_the_task_renders_both_cameras(task):
+    world = sim_world(task, "task.image_size=[32,32]", render=True)
+    try:
+        world.reset(0, seed=0)
+        for camera in CAMERA_KEYS:
+            image = world.sim.render(camera)
+            assert image.shape == (32, 32, 3) and image.std() > 5, camera
+    finally:
+        world.close()
+
+
+@pytest.mark.parametrize("task", TABLE1)
+def test_collecting_with_injected_noise_saves_both_episodes(tmp_path, task):
+    cfg = compose_collect([f"dataset_path={tmp_path / 'demo.zarr'}", "operator=alice", "progress=false",
+                           f"task={task}", "n_episodes=2", "env.render=false", "teleop.noise_std_m=0.02"])
+    summary = run_collect(cfg)
+    assert summary.saved == 2 and summary.discarded_failed == 0
+    with ReplayBuffer.open(cfg.dataset_path) as rb:
+        assert rb.n_episodes == 2 and all(rb.episode_meta(i)["task"] == task and rb.episode_meta(i)["success"]
+                                          for i in range(2))
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("task", ["pick_place", "block_pick"])
+@pytest.mark.parametrize("task", TABLE1)
 def test_expert_success_rate(task):
-    world = sim_world(task, "task.time_limit_s=40")
-    results = [run_expert_episode(world, case=i % 10, seed=1000 + i)[0] for i in range(50)]
-    rate = sum(results) / len(results)
-    assert rate >= 0.95, f"{task}: expert succeeded in {rate:.0%} of 50 episodes; failed seeds " \
-        f"{[1000 + i for i, ok in enumerate(results) if not ok]}"
+    world = sim_world(task)
+    results = [run_expert_episode(world, case=i % world.task.n_cases, seed=1000 + i) for i in range(200)]
+    rate = sum(ok for ok, _ in results) / len(results)
+    assert rate >= 0.95, f"{task}: expert succeeded in {rate:.0%} of 200 episodes; failed seeds " \
+        f"{[1000 + i for i, (ok, _) in enumerate(results) if not ok]}"
+    assert max(t for _, t in results) < world.task.time_limit_s

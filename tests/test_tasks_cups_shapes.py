@@ -1,31 +1,15 @@
-"""CupStack and ShapeDistinguish (Table I): expert reliability, success predicates, cameras, collection."""
+"""CupStack and ShapeDistinguish (Table I): success predicates, and the hidden spare cards
+(what every task does is tested in test_sim_experts.py)."""
 import mujoco
 import numpy as np
-import pytest
 
-from diffusion_framework.data.replay_buffer import ReplayBuffer
-from diffusion_framework.env.collection import run_collect
 from diffusion_framework.sim.tasks.shape_distinguish import CARDS, MATCH
-from diffusion_framework.sim.world import run_expert_episode
-from helpers_env import compose_collect, sim_world
-
-TASKS = ["cup_stack", "shape_distinguish"]
+from helpers_env import sim_world
 
 
 def settle(sim, seconds=0.5):
     mujoco.mj_forward(sim.model, sim.data)
     sim.step_until(sim.time + seconds)
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("task", TASKS)
-def test_expert_success_rate(task):
-    world = sim_world(task)
-    results = [run_expert_episode(world, case=i % world.task.n_cases, seed=1000 + i) for i in range(200)]
-    rate = np.mean([ok for ok, _ in results])
-    assert rate >= 0.95, f"{task}: expert succeeded in {rate:.0%} of 200 episodes; failed seeds " \
-        f"{[1000 + i for i, (ok, _) in enumerate(results) if not ok]}"
-    assert max(t for _, t in results) < world.task.time_limit_s
 
 
 def stack(sim, bottom_to_top, xy=(0.05, 0.1)):
@@ -98,23 +82,3 @@ def test_cases_show_different_cards_and_the_spare_cards_stay_hidden():
         assert not np.array_equal(sim.render("camera_0"), images[case]["camera_0"])
     assert not np.array_equal(images[a]["camera_0"], images[b]["camera_0"])
     world.close()
-
-
-def test_cup_stack_renders_both_cameras():
-    world = sim_world("cup_stack", "task.image_size=[32,32]", render=True)
-    world.reset(3, seed=0)
-    for camera in ("camera_0", "camera_1"):
-        image = world.sim.render(camera)
-        assert image.shape == (32, 32, 3) and image.std() > 5
-    world.close()
-
-
-@pytest.mark.parametrize("task", TASKS)
-def test_noisy_collection_saves_successful_episodes(tmp_path, task):
-    cfg = compose_collect([f"dataset_path={tmp_path / 'demo.zarr'}", "operator=alice", "progress=false",
-                           f"task={task}", "task.image_size=[32,32]", "n_episodes=2", "teleop.noise_std_m=0.02"])
-    summary = run_collect(cfg)
-    assert summary.saved == 2 and summary.discarded_failed == 0
-    with ReplayBuffer.open(cfg.dataset_path) as rb:
-        assert rb.n_episodes == 2 and rb.episode_meta(1)["task"] == task and rb.episode_meta(1)["success"]
-        assert rb.get_episode(0, keys=["camera_0"])["camera_0"].shape[1:] == (32, 32, 3)

@@ -1,25 +1,10 @@
-"""The size tasks of Table I (PickSmall, PickBig, PickBigV2, WhichCube): configs, success predicate,
-rendering, collection with injected noise, and the scripted expert's success rate."""
-import numpy as np
+"""The size tasks of Table I (PickSmall, PickBig, PickBigV2, WhichCube): their success predicates
+(what every task does is tested in test_sim_experts.py)."""
 import pytest
 
-from diffusion_framework.data.contract import GLOBAL_CAMERA, WRIST_CAMERA
-from diffusion_framework.data.replay_buffer import ReplayBuffer
-from diffusion_framework.env.collection import run_collect
-from diffusion_framework.sim.world import run_expert_episode
-from helpers_env import compose_collect, sim_world, task_config
+from helpers_env import sim_world
 
-# name -> (cases, demos) of Table I
-PAPER = {"pick_small": (6, 60), "pick_big": (6, 120), "pick_big_v2": (12, 240), "which_cube": (10, 80)}
 PICK = {"pick_small": "cube_small", "pick_big": "cube_large", "pick_big_v2": "cube_large"}
-
-
-@pytest.mark.parametrize("name", PAPER)
-def test_the_config_carries_the_papers_facts(name):
-    cfg = task_config(name)
-    cases, demos = PAPER[name]
-    assert cfg.n_cases == cfg.paper.n_cases == cases and cfg.paper.n_demos == demos
-    assert cfg.dataset_path == f"data/{name}.zarr" and cfg.sim.task == name
 
 
 def settle(sim, seconds=0.5):
@@ -68,36 +53,3 @@ def test_which_cube_needs_each_cube_on_its_own_card():
     settle(sim)
     assert not world.is_success()
     assert [world.task.step_done(sim, s) for s in world.task.steps] == [True, False, False]
-
-
-@pytest.mark.parametrize("name", PAPER)
-def test_the_task_composes_and_renders_both_cameras(name):
-    world = sim_world(name, "task.image_size=[32,32]", render=True)
-    world.reset(case=0, seed=0)
-    for cam in (GLOBAL_CAMERA, WRIST_CAMERA):
-        img = world.sim.render(cam)
-        assert img.shape == (32, 32, 3) and img.dtype == np.uint8 and img.std() > 0
-    world.close()
-
-
-@pytest.mark.parametrize("name", PAPER)
-def test_collecting_with_injected_noise_saves_both_episodes(tmp_path, name):
-    cfg = compose_collect([f"dataset_path={tmp_path / 'demo.zarr'}", "operator=alice", "progress=false",
-                           f"task={name}", "n_episodes=2", "env.render=false", "teleop.noise_std_m=0.02"])
-    summary = run_collect(cfg)
-    assert summary.saved == 2 and summary.discarded_failed == 0
-    with ReplayBuffer.open(cfg.dataset_path) as rb:
-        assert rb.n_episodes == 2 and all(rb.episode_meta(i)["success"] is True for i in range(2))
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("name", PAPER)
-def test_expert_success_rate(name):
-    world = sim_world(name)
-    n_cases = world.task.n_cases
-    results = [run_expert_episode(world, case=i % n_cases, seed=1000 + i) for i in range(200)]
-    ok = [r[0] for r in results]
-    rate = sum(ok) / len(ok)
-    assert rate >= 0.95, f"{name}: expert succeeded in {rate:.1%} of 200 episodes; failed seeds " \
-        f"{[1000 + i for i, s in enumerate(ok) if not s]}"
-    assert max(t for _, t in results) < world.task.time_limit_s
