@@ -187,7 +187,8 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     checkpoints = find_checkpoints(cfg.run_dir, _plain(cfg.checkpoints))
     eval_dir = cfg.eval_dir or os.path.join(str(cfg.run_dir), "eval")
     heldout_trials = heldout_trials_of(cfg)
-    manifest, run_dir = read_manifest(run_dir_of(checkpoints[0].path)), run_dir_of(checkpoints[0].path)
+    run_dir = run_dir_of(checkpoints[0].path)
+    manifest = read_manifest(run_dir)
     evaluators = [str(e) for e in cfg.evaluators]
     judges_own_data = operator_evaluators(evaluators, manifest, bool(cfg.allow_operator_evaluators), run_dir)
     train_cfg = read_policy_config(policy_file_path(checkpoints[0].path))
