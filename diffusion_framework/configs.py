@@ -23,6 +23,11 @@ from diffusion_framework.env.teleop.quest import QuestTeleopConfig
 from diffusion_framework.env.teleop.scripted import ScriptedTeleopConfig
 from diffusion_framework.env.teleop.spacemouse import SpaceMouseTeleopConfig
 from diffusion_framework.eval.ballot import SimBallotConfig, TerminalBallotConfig
+from diffusion_framework.experiments.camera_placement import CameraPlacement
+from diffusion_framework.experiments.demo_scaling import DemoScaling
+from diffusion_framework.experiments.multitask_finetune import MultitaskFinetune
+from diffusion_framework.experiments.scale import Scale
+from diffusion_framework.experiments.table1 import Table1
 from diffusion_framework.eval.evaluate import EvalPolicyConfig
 from diffusion_framework.eval.rollout import RolloutConfig
 from diffusion_framework.model.optimizer import AdamWRecipeConfig
@@ -38,6 +43,9 @@ SCHEMAS = {
     "ballot": {"sim": SimBallotConfig, "terminal": TerminalBallotConfig},
     "optimizer": {"adamw": AdamWRecipeConfig},
     "eval": {"policy": EvalPolicyConfig, "rollout": RolloutConfig},
+    "study": {"table1": Table1, "demo_scaling": DemoScaling, "multitask_finetune": MultitaskFinetune,
+              "camera_placement": CameraPlacement},
+    "study/scale": {"paper": Scale, "cpu_small": Scale},
 }
 
 

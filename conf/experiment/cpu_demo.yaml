@@ -1,37 +1,13 @@
 # @package _global_
-# The README's main job: a small ResNet18 / UNet policy that learns pick_place on a 2-core CPU
-# within a budget of 2,000 gradient steps (32x32 cameras, set at collection time with
-# task.image_size=[32,32]; .ci/demo collects its demonstrations with injected noise,
-# teleop.noise_std_m=0.02). The paper's sizes are the defaults of conf/train.yaml; drop this
-# preset on a GPU.
+# The README's main job: the small CPU recipe (experiment=cpu_small) with a ResNet18 / UNet policy
+# that learns pick_place on a 2-core CPU within a budget of 2,000 gradient steps (32x32 cameras, set
+# at collection time with task.image_size=[32,32]; .ci/demo collects its demonstrations with
+# injected noise, teleop.noise_std_m=0.02). The paper's sizes are the defaults of conf/train.yaml;
+# drop this preset on a GPU.
 defaults:
+  - cpu_small
   - override /encoder: resnet18
   - override /denoiser: unet
 
-n_obs_steps: 1                   # one frame per camera: 1.33x the training steps per CPU minute
-
-policy:
-  relative_position: true        # chunks start where the arm is: with absolute targets a briefly trained policy
-                                 # reads its position from the images, ignores the state and jumps between chunks
-  rotation_normalization: identity  # the 6-D rotation's components are already in [-1, 1]
-  noise_scheduler:
-    prediction_type: sample      # predict the clean chunk: ~10x lower val action error than epsilon after 1 CPU epoch
-encoder:
-  pool: spatial_softmax          # 32 keypoints per camera: where the bottle and the plate are, not only what
-  stem_maxpool: false            # at 32x32 the two stages below end at an 8x8 map (the full trunk: 1x1)
-  stages: 2
-  feature_dim: 64                # project each camera's 64 keypoint coordinates to 64 features
-  crop_ratio: 1.0                # no random crop: in 10 epochs it costs more (lost object positions) than it gives
 denoiser:
-  down_dims: [64, 128, 256]
-training:
-  max_steps: 2000                # the budget, in gradient steps (12 epochs of the demo's 80 demonstrations)
-  checkpoint_every: 4            # epochs
-optimizer:
-  lr: 1.0e-3
-  lr_warmup_steps: 50
-dataloader:
-  batch_size: 32
-  num_workers: 0                 # the buffer is in memory; workers only add copies on 2 cores
-val_dataloader:
-  num_workers: 0
+  down_dims: [64, 128, 256]      # a quarter of the paper's widths

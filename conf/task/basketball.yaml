@@ -19,4 +19,5 @@ paper:                        # Table I (/work/shared/paper/table1_tasks.csv)
   n_demos: 100
   n_cases: 2
   avg_length_s: 22.07
+  vpr: {res18_unet: 0.92, res18_transformer: 0.92, res34_transformer: 0.80, fpn_transformer: 0.867}   # Table I's VPR per architecture
   description: pick up a tennis ball and place it into a toy basketball hoop

@@ -14,6 +14,7 @@ paper:                        # Table I (shared/paper/table1_tasks.csv)
   n_demos: 330
   n_cases: 10
   avg_length_s: 24.02
+  vpr: {res18_unet: 0.63, res18_transformer: 0.74, res34_transformer: 0.56, fpn_transformer: 0.70}   # Table I's VPR per architecture
   description: pick the red cube to the red plate then the green cube to the left plate
 sim:
   task: block_pick

@@ -19,4 +19,5 @@ paper:                        # Table I (/work/shared/paper/table1_tasks.csv)
   n_demos: 200
   n_cases: 10
   avg_length_s: 28.49
+  vpr: {res18_unet: 0.26, res18_transformer: 0.575, res34_transformer: 0.70, fpn_transformer: 0.80}   # Table I's VPR per architecture
   description: stack the purple cup onto the blue one then the unpainted cup on top

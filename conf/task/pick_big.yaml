@@ -15,6 +15,7 @@ paper:                        # Table I (shared/paper/table1_tasks.csv)
   n_demos: 120
   n_cases: 6
   avg_length_s: 11.88
+  vpr: {res18_unet: 0.267, res18_transformer: 0.50, res34_transformer: 0.267, fpn_transformer: 0.766}   # Table I's VPR per architecture
   description: out of three candidates pick the largest cubes from two and place them on a plate
 sim:                          # the simulated twin
   task: pick_big              # name in diffusion_framework.sim.tasks

@@ -15,6 +15,7 @@ paper:                        # Table I (shared/paper/table1_tasks.csv)
   n_demos: 240
   n_cases: 12
   avg_length_s: 12.00
+  vpr: {res18_unet: 0.45, res18_transformer: 0.557, res34_transformer: 0.50, fpn_transformer: 0.783}   # Table I's VPR per architecture
   description: out of four candidates pick the largest cubes from two and place them on a plate
 sim:                          # the simulated twin
   task: pick_big_v2           # name in diffusion_framework.sim.tasks

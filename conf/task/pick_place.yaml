@@ -14,6 +14,7 @@ paper:                        # Table I (shared/paper/table1_tasks.csv)
   n_demos: 280
   n_cases: 10
   avg_length_s: 16.35
+  vpr: {res18_unet: 0.92, res18_transformer: 0.92, res34_transformer: 0.80, fpn_transformer: 0.82}   # Table I's VPR per architecture
   description: grab a bottle and place it into a paper plate receptacle
 sim:                          # the simulated twin
   task: pick_place            # name in diffusion_framework.sim.tasks

@@ -15,6 +15,7 @@ paper:                        # Table I (shared/paper/table1_tasks.csv)
   n_demos: 60
   n_cases: 6
   avg_length_s: 11.93
+  vpr: {res18_unet: 0.167, res18_transformer: 0.20, res34_transformer: 0.667, fpn_transformer: 0.60}   # Table I's VPR per architecture
   description: out of three candidates pick the smallest cubes from two and place them on a plate
 sim:                          # the simulated twin
   task: pick_small            # name in diffusion_framework.sim.tasks

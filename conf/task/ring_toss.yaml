@@ -19,4 +19,5 @@ paper:                        # Table I (/work/shared/paper/table1_tasks.csv)
   n_demos: 100
   n_cases: 10
   avg_length_s: 40.28
+  vpr: {res18_unet: 0.26, res18_transformer: 0.60, res34_transformer: 0.70, fpn_transformer: 0.72}   # Table I's VPR per architecture
   description: place the red ring onto a white peg then the yellow ring

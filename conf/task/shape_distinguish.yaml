@@ -19,4 +19,5 @@ paper:                        # Table I (/work/shared/paper/table1_tasks.csv)
   n_demos: 120
   n_cases: 10
   avg_length_s: 12.73
+  vpr: {res18_unet: 0.167, res18_transformer: 0.33, res34_transformer: 0.20, fpn_transformer: 0.42}   # Table I's VPR per architecture
   description: select the foam shape matching the drawn shape and transfer it

@@ -15,6 +15,7 @@ paper:                        # Table I (shared/paper/table1_tasks.csv)
   n_demos: 80
   n_cases: 10
   avg_length_s: 29.69
+  vpr: {res18_unet: 0.083, res18_transformer: 0.33, res34_transformer: 0.35, fpn_transformer: 0.35}   # Table I's VPR per architecture
   description: place three pink cubes onto their corresponding identity cards
 sim:                          # the simulated twin
   task: which_cube            # name in diffusion_framework.sim.tasks

@@ -31,9 +31,10 @@ def _plain(node: Any) -> Any:
 
 
 def run_description(manifest: RunManifest) -> dict[str, Any]:
-    """Task(s), architecture and demo count of a training run, from its manifest."""
+    """Task(s), architecture, demo count and teleoperators of a training run, from its manifest."""
     return {"task": "+".join(manifest.tasks), "encoder": manifest.encoder, "denoiser": manifest.denoiser,
-            "architecture": manifest.architecture, "n_demos": manifest.n_demos}
+            "architecture": manifest.architecture, "n_demos": manifest.n_demos,
+            "operators": sorted(str(o) for o in manifest.operators)}
 
 
 def eval_task(task_cfg: DictConfig, case_seed: int | None) -> tuple[DictConfig, dict[str, Any] | None]:

@@ -35,7 +35,8 @@ TRUE_SUCCESS = "true success (sim)"
 class EvalInfo:
     """What was evaluated and how: report.md's header and the top of summary.json. `layouts`: the
     case_seed the cases were drawn from and training's, when they differ (sim). `operator_evaluators`:
-    evaluators who also teleoperated the training demonstrations (allowed by allow_operator_evaluators)."""
+    evaluators who also teleoperated the training demonstrations (allowed by allow_operator_evaluators).
+    `operators`: who teleoperated the training demonstrations (the Table I gather can split by them)."""
 
     run_dir: str
     task: str
@@ -52,6 +53,7 @@ class EvalInfo:
     heldout_trials: int = 0
     layouts: dict | None = None
     operator_evaluators: list[str] = field(default_factory=list)
+    operators: list[str] = field(default_factory=list)
 
 
 def small_sample_note(n_per_case: int | None) -> str:
@@ -284,7 +286,8 @@ def plot_vpr(path: str, table: VPRTable, checkpoints: Sequence[CheckpointInfo], 
 
 def _header(table: VPRTable, info: EvalInfo) -> list[str]:
     """report.md's list of what was evaluated and how."""
-    lines = [f"- run: `{info.run_dir}` ({info.architecture}, trained on {info.n_demos} demos)",
+    by = f" teleoperated by {', '.join(info.operators)}" if info.operators else ""
+    lines = [f"- run: `{info.run_dir}` ({info.architecture}, trained on {info.n_demos} demos{by})",
              f"- evaluators ({len(info.evaluators)}): {', '.join(info.evaluators)}; ballot: {info.ballot}",
              "- rule: a trial is positive only if every evaluator votes positive; VPR = positive trials / trials"]
     if table.success_per_checkpoint:
@@ -371,24 +374,29 @@ def gather_summaries(root: str) -> list[dict[str, Any]]:
     return found
 
 
-def table1(summaries: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+def table1(summaries: Sequence[Mapping[str, Any]], by_operator: bool = False) -> list[dict[str, Any]]:
     """One entry per (task, demo count, architecture): the best-checkpoint VPR of its best run.
 
     Several evaluations of the same cell (reruns, or evaluations of several runs): the one
     with the highest best-checkpoint VPR is shown, and ``n_evaluations`` says how many it was
-    chosen from.
+    chosen from. ``by_operator``: cells split by who teleoperated the training demonstrations too
+    (runs trained on one operator's data, `dataset.filters={operator: [alice]}`, compare the
+    operators' data quality as the paper does).
     """
     cells: dict[tuple, list] = {}
     for s in summaries:
-        cells.setdefault((str(s.get("task")), s.get("n_demos"), str(s.get("architecture"))), []).append(s)
+        who = ("+".join(s.get("operators") or ["unknown"]),) if by_operator else ()
+        cells.setdefault((str(s.get("task")), s.get("n_demos"), *who, str(s.get("architecture"))), []).append(s)
     entries = []
-    for (task, demos, arch), runs in cells.items():
+    for (task, demos, *who, arch), runs in cells.items():
         top = max(runs, key=lambda s: (s["best"]["vpr"], s["best"]["n"]))
         b = top["best"]
-        entries.append({"task": task, "demo_num": demos, "architecture": arch, "vpr": b["vpr"],
-                        "ci_low": b["ci_low"], "ci_high": b["ci_high"], "n": b["n"], "n_evaluations": len(runs),
-                        "checkpoint": b["checkpoint"], "run_dir": top.get("run_dir")})
-    return sorted(entries, key=lambda e: (e["task"], e["demo_num"] or 0, _arch_rank(e["architecture"])))
+        entries.append({"task": task, "demo_num": demos, **({"operators": who[0]} if who else {}),
+                        "architecture": arch, "vpr": b["vpr"], "ci_low": b["ci_low"], "ci_high": b["ci_high"],
+                        "n": b["n"], "n_evaluations": len(runs), "checkpoint": b["checkpoint"],
+                        "run_dir": top.get("run_dir")})
+    return sorted(entries, key=lambda e: (e["task"], e["demo_num"] or 0, e.get("operators", ""),
+                                          _arch_rank(e["architecture"])))
 
 
 def _arch_rank(arch: str) -> tuple:
@@ -396,17 +404,19 @@ def _arch_rank(arch: str) -> tuple:
 
 
 def table1_markdown(entries: Sequence[Mapping[str, Any]]) -> str:
-    """Task (and demo count) rows x architecture columns, as in the paper's Table I."""
+    """Task (and demo count, and operators if split) rows x architecture columns, as in the paper's Table I."""
     archs = sorted({e["architecture"] for e in entries}, key=_arch_rank)
+    split = any("operators" in e for e in entries)
     rows: dict[tuple, dict[str, str]] = {}
     for e in entries:
         runs = f", best of {e['n_evaluations']} evaluations" if e["n_evaluations"] > 1 else ""
-        rows.setdefault((e["task"], e["demo_num"]), {})[e["architecture"]] = (
+        key = (e["task"], "-" if e["demo_num"] is None else str(e["demo_num"]), *([e["operators"]] if split else []))
+        rows.setdefault(key, {})[e["architecture"]] = (
             f"{e['vpr']:.2f} [{e['ci_low']:.2f}, {e['ci_high']:.2f}] (n={e['n']}{runs})")
-    lines = ["| task | demo num | " + " | ".join(archs) + " |", "|" + "---|" * (len(archs) + 2)]
-    for (task, demos), by_arch in rows.items():
-        demo = "-" if demos is None else str(demos)
-        lines.append(f"| {task} | {demo} | " + " | ".join(by_arch.get(a, "-") for a in archs) + " |")
+    header = ["task", "demo num", *(["operators"] if split else []), *archs]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for key, by_arch in rows.items():
+        lines.append("| " + " | ".join([*key, *(by_arch.get(a, "-") for a in archs)]) + " |")
     return "\n".join(lines)
 
 
@@ -415,13 +425,15 @@ def main(argv: Sequence[str] | None = None) -> int:
                                      description="Gather evaluation summaries into the paper's Table I layout.")
     parser.add_argument("root", help="folder searched recursively for eval summary.json files (e.g. outputs/)")
     parser.add_argument("--out", default=None, help="where table1.md/table1.csv go (default: root)")
+    parser.add_argument("--by-operator", action="store_true",
+                        help="split the rows by who teleoperated each run's training demonstrations")
     args = parser.parse_args(argv)
     if not os.path.isdir(args.root):
         parser.error(f"{args.root} is not a folder")
     summaries = gather_summaries(args.root)
     if not summaries:
         parser.error(f"no evaluation summary.json found below {args.root}; run eval_real.py first")
-    entries = table1(summaries)
+    entries = table1(summaries, by_operator=args.by_operator)
     out = args.out or args.root
     os.makedirs(out, exist_ok=True)
     text = (f"# Table I: best-checkpoint VPR per task and architecture ({len(summaries)} evaluations)\n\n"

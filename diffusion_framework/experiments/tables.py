@@ -1,0 +1,32 @@
+"""Markdown for the studies' tables: one evaluation summary as a cell, rows as a table."""
+from __future__ import annotations
+
+from typing import Mapping, Sequence
+
+FAILED = "failed"
+NOT_RUN = "-"
+
+
+def vpr_cell(summary: Mapping | None) -> str:
+    """The best checkpoint's VPR with its trials, and the predicate's success beside it (sim)."""
+    if summary is None:
+        return NOT_RUN
+    best = summary.get("best")
+    if not best:
+        return NOT_RUN
+    text = f"{best['vpr']:.2f} ({best['positives']}/{best['n']})"
+    success = best.get("true_success")
+    return text + (f", true {success['positives']}/{success['n']}" if success else "")
+
+
+def markdown(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def legend(scale_name: str) -> str:
+    return (f"Each cell: the best checkpoint's VPR (four simulated evaluators, a trial counts when all four "
+            f"vote positive) with its positive trials of n, then the task predicate's success (\"true\"); "
+            f"scale `{scale_name}`. With a few trials per cell the intervals are wide: read differences "
+            f"smaller than about 0.3 as noise.")
