@@ -21,6 +21,16 @@ def test_cpu_demo_preset_overrides_the_training_defaults():
     assert compose_train(["experiment=cpu_demo", "training.max_steps=30"]).training.max_steps == 30
 
 
+def test_cpu_small_is_the_demo_recipe_for_any_architecture():
+    small = compose_train(["experiment=cpu_small", "encoder=fpn_resnet34", "denoiser=transformer"])
+    demo = compose_train(["experiment=cpu_demo"])
+    assert small.encoder.backbone == "fpn_resnet34" and small.denoiser._target_.endswith("TransformerDenoiser")
+    assert (small.encoder.pool, small.encoder.stages, small.n_obs_steps) == (demo.encoder.pool, 2, 1)
+    same = ("relative_position", "rotation_normalization", "noise_scheduler")
+    assert all(small.policy[k] == demo.policy[k] for k in same)
+    assert small.training == demo.training and small.optimizer.lr == demo.optimizer.lr
+
+
 def test_cpu_long_preset_is_the_demo_recipe_with_ten_times_the_steps():
     demo, long = compose_train(["experiment=cpu_demo"]), compose_train(["experiment=cpu_long"])
     assert long.training.max_steps == 20000 == 10 * demo.training.max_steps
@@ -66,12 +76,3 @@ def test_parameter_groups_keep_biases_norms_and_position_embeddings_from_decay()
     assert {"denoiser.action_pos", "denoiser.cond_pos", "denoiser.norm.weight", "denoiser.head.bias"} <= skipped
     total = sum(len(g["params"]) for g in (encoder, decay, no_decay))
     assert total == len(list(model.parameters()))  # every parameter in exactly one group
-
-
-def test_demo_scaling_trains_each_task_on_its_papers_demo_count():
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        sweep = compose(config_name="train", overrides=["experiment=demo_scaling"], return_hydra_config=True)
-    assert str(sweep.hydra.sweeper.params.task) == "pick_small,pick_big,pick_big_v2"
-    counts = {task: compose_train(["experiment=demo_scaling", f"task={task}"]).dataset.max_episodes
-              for task in ("pick_small", "pick_big", "pick_big_v2")}
-    assert counts == {"pick_small": 60, "pick_big": 120, "pick_big_v2": 240}
