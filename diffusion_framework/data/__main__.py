@@ -1,4 +1,5 @@
-"""`python -m diffusion_framework.data inspect data/x.zarr [--json]`: what is in a buffer."""
+"""`python -m diffusion_framework.data inspect data/x.zarr [--json]`: what is in a buffer;
+`import-dp`, `export-dp`, `import-lerobot`, `export-lerobot`: other formats in and out (see each one's --help)."""
 from __future__ import annotations
 
 import argparse
@@ -12,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from diffusion_framework.data.interop.cli import add_interop_commands
 from diffusion_framework.data.replay_buffer import ReplayBuffer, ReplayBufferError
 
 
@@ -118,7 +120,10 @@ def main(argv: list[str] | None = None) -> int:
     inspect.add_argument("path", type=Path)
     inspect.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     inspect.add_argument("--validate", action="store_true", help="also run the full consistency check")
+    add_interop_commands(sub)
     args = parser.parse_args(argv)
+    if hasattr(args, "run"):
+        return args.run(args)
     try:
         rb = ReplayBuffer.open(args.path, mode="r")
         summary = buffer_summary(rb)

@@ -1,0 +1,7 @@
+"""Import and export of other projects' dataset formats (Diffusion Policy / UMI zarr, LeRobotDataset v3).
+
+One job per module: `errors` (the one exception type), `staging` (outputs appear whole or not at
+all), `keymap` (which source keys become which of our keys), `importing` (episodes into a new
+ReplayBuffer, missing metadata filled and reported), `dp_zarr` and `lerobot` (the formats), `cli`
+(the subcommands of `python -m diffusion_framework.data`).
+"""

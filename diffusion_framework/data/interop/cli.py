@@ -1,0 +1,151 @@
+"""The import/export subcommands of `python -m diffusion_framework.data`; one `add_*` per command."""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from diffusion_framework.data.codecs import IMAGE_COMPRESSORS
+from diffusion_framework.data.interop import dp_zarr, lerobot
+from diffusion_framework.data.interop.errors import InteropError
+from diffusion_framework.data.interop.importing import DEFAULT_FPS, META_DEFAULTS, parse_meta_args
+from diffusion_framework.data.interop.keymap import parse_map_args
+from diffusion_framework.data.interop.video import DEFAULT_CRF
+from diffusion_framework.data.replay_buffer import ReplayBufferError
+
+MAP_HELP = ("TARGET=SOURCE[+SOURCE...]: build our key TARGET from source keys, concatenated on the last axis; "
+            "a SOURCE may be sliced: KEY[start:stop]. Replaces TARGET's defaults; TARGET= drops it. Repeatable.")
+META_HELP = ("KEY=VALUE: episode metadata for every imported episode, overriding the source "
+             f"(missing fields get {', '.join(f'{k}={v!r}' for k, v in META_DEFAULTS.items())}, reported). Repeatable.")
+FORCE_HELP = "replace OUT if it exists (only once the new output is complete)"
+
+
+def _run(action) -> int:
+    """Run one conversion; bad input is one line on stderr and exit status 2."""
+    try:
+        for line in action():
+            print(line)
+    except (InteropError, ReplayBufferError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def _import_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--map", action="append", default=[], metavar="TARGET=SOURCE", help=MAP_HELP)
+    parser.add_argument("--meta", action="append", default=[], metavar="KEY=VALUE", help=META_HELP)
+    parser.add_argument("--image-compressor", choices=IMAGE_COMPRESSORS, default="lz4",
+                        help="how OUT stores frames (default lz4)")
+    parser.add_argument("--force", action="store_true", help=FORCE_HELP)
+
+
+def _import_dp(args: argparse.Namespace) -> int:
+    return _run(lambda: dp_zarr.import_dp(
+        args.src, args.out, overrides=parse_map_args(args.map), meta=parse_meta_args(args.meta), fps=args.fps,
+        gripper_scale=args.gripper_scale, gripper_offset=args.gripper_offset, force=args.force,
+        image_compressor=args.image_compressor).lines())
+
+
+def add_import_dp(sub: argparse._SubParsersAction) -> None:
+    defaults = "; ".join(f"{t} <- {' or '.join(c)}" for t, c in dp_zarr.DP_DEFAULTS.items())
+    p = sub.add_parser(
+        "import-dp", help="Diffusion Policy / UMI zarr v2 replay buffer -> our buffer",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Import a Diffusion Policy or UMI replay buffer (zarr v2: data/<key>, meta/episode_ends; "
+                    "a .zarr.zip or a .zarr directory; JPEG 2000 / JPEG XL frames need imagecodecs).",
+        epilog=f"default key map (first existing source wins): {defaults}.\n"
+               "UMI's camera0_rgb is the gripper camera, hence our wrist camera_1.\n"
+               "gripper: a source without robot_gripper_pwm gets robot_gripper_pwm = scale * width_or_qpos + offset;\n"
+               "  without any gripper key it is 0. action: 7 columns as is; 6 (pose) + the measured gripper;\n"
+               "  absent (UMI) = the next step's pose + gripper.\n"
+               "examples:\n"
+               "  python -m diffusion_framework.data import-dp pusht_real/replay_buffer.zarr data/dp.zarr\n"
+               "  python -m diffusion_framework.data import-dp dataset.zarr.zip data/umi.zarr --fps 60 \\\n"
+               "      --gripper-scale 10000 --meta task=cup_arrangement --map camera_0=camera0_rgb --map camera_1=")
+    p.add_argument("src", type=Path, help="the source .zarr.zip file or .zarr directory")
+    p.add_argument("out", type=Path, help="the new buffer, e.g. data/imported.zarr")
+    p.add_argument("--fps", type=float, default=None,
+                   help=f"frame rate (default: from the source's timestamps, else {DEFAULT_FPS:g})")
+    p.add_argument("--gripper-scale", type=float, default=1.0, help="gripper PWM per unit of the source's gripper value (default 1)")
+    p.add_argument("--gripper-offset", type=float, default=0.0, help="gripper PWM at source value 0 (default 0)")
+    _import_options(p)
+    p.set_defaults(run=_import_dp)
+
+
+def _export_dp(args: argparse.Namespace) -> int:
+    def action():
+        rb = dp_zarr.export_dp(args.buffer, args.out, image_codec=args.image_codec, force=args.force)
+        return [f"wrote {args.out}: {rb.n_episodes} episodes, {rb.n_steps} steps, keys {', '.join(rb.keys())}"]
+    return _run(action)
+
+
+def add_export_dp(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "export-dp", help="our buffer -> Diffusion Policy zarr v2 replay buffer (.zarr.zip)",
+        description="Write a buffer as a Diffusion Policy replay buffer: a zarr v2 zip with data/<key> "
+                    "(frames chunked one per chunk) and meta/episode_ends; our episode metadata goes to meta's "
+                    "attributes. Diffusion Policy's ReplayBuffer.copy_from_path reads it (register imagecodecs' "
+                    "codecs first for jpeg2k). Example: python -m diffusion_framework.data export-dp data/x.zarr x.zarr.zip")
+    p.add_argument("buffer", type=Path)
+    p.add_argument("out", type=Path, help="the zip to write, e.g. x.zarr.zip")
+    p.add_argument("--image-codec", choices=("jpeg2k", "none"), default="jpeg2k",
+                   help="frames as lossless JPEG 2000 (imagecodecs_jpeg2k, default) or uncompressed")
+    p.add_argument("--force", action="store_true", help=FORCE_HELP)
+    p.set_defaults(run=_export_dp)
+
+
+def _export_lerobot(args: argparse.Namespace) -> int:
+    def action():
+        info = lerobot.export_lerobot(args.buffer, args.out, crf=args.crf, robot_type=args.robot_type, force=args.force)
+        return [f"wrote {args.out}: LeRobotDataset {info['codebase_version']}, {info['total_episodes']} episodes, "
+                f"{info['total_frames']} frames at {info['fps']:g} fps, features {', '.join(info['features'])}"]
+    return _run(action)
+
+
+def add_export_lerobot(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "export-lerobot", help="our buffer -> LeRobotDataset v3.0 directory",
+        description="Write a buffer as a LeRobotDataset v3.0 (parquet + H.264 mp4, one file of each kind): "
+                    "observation.state = robot_eef_pose + robot_gripper_pwm, action, observation.images.<camera>, "
+                    "timestamp = frame_index / fps, absolute_timestamp = ours; episode metadata (operator, case, "
+                    "camera_setup, success, start_time, arranger, extra_meta) as episode columns. Frames are lossy "
+                    "(mean error about 1 uint8 level at the default crf). "
+                    "Example: python -m diffusion_framework.data export-lerobot data/x.zarr lerobot/x")
+    p.add_argument("buffer", type=Path)
+    p.add_argument("out", type=Path, help="the dataset directory to write")
+    p.add_argument("--crf", type=int, default=DEFAULT_CRF, help=f"H.264 quality, 0 best .. 51 worst (default {DEFAULT_CRF})")
+    p.add_argument("--robot-type", default="unknown", help="info.json's robot_type (default unknown)")
+    p.add_argument("--force", action="store_true", help=FORCE_HELP)
+    p.set_defaults(run=_export_lerobot)
+
+
+def _import_lerobot(args: argparse.Namespace) -> int:
+    return _run(lambda: lerobot.import_lerobot(
+        args.src, args.out, overrides=parse_map_args(args.map), meta=parse_meta_args(args.meta), force=args.force,
+        image_compressor=args.image_compressor).lines())
+
+
+def add_import_lerobot(sub: argparse._SubParsersAction) -> None:
+    defaults = "; ".join(f"{t} <- {' or '.join(c)}" for t, c in lerobot.LEROBOT_DEFAULTS.items())
+    p = sub.add_parser(
+        "import-lerobot", help="LeRobotDataset v3.0 directory -> our buffer",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Import a LeRobotDataset v3.0 directory (meta/info.json, parquet data, mp4 videos).",
+        epilog=f"default key map: {defaults};\n"
+               "  without observation.images.camera_* features, video features in name order become camera_0, camera_1, ...\n"
+               "timestamp: absolute_timestamp if present, else start_time + the relative timestamp.\n"
+               "examples:\n"
+               "  python -m diffusion_framework.data import-lerobot lerobot/x data/x.zarr\n"
+               "  python -m diffusion_framework.data import-lerobot aloha data/aloha.zarr \\\n"
+               "      --map robot_eef_pose=observation.state[0:6] --map robot_gripper_pwm=observation.state[6:7] \\\n"
+               "      --map camera_0=observation.images.cam_high --map camera_1=observation.images.cam_left_wrist")
+    p.add_argument("src", type=Path, help="the dataset directory (holding meta/info.json)")
+    p.add_argument("out", type=Path, help="the new buffer, e.g. data/imported.zarr")
+    _import_options(p)
+    p.set_defaults(run=_import_lerobot)
+
+
+def add_interop_commands(sub: argparse._SubParsersAction) -> None:
+    """Register import-dp, export-dp, export-lerobot and import-lerobot."""
+    for add in (add_import_dp, add_export_dp, add_export_lerobot, add_import_lerobot):
+        add(sub)
