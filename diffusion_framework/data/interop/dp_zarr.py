@@ -14,6 +14,7 @@ from typing import Any
 import numcodecs
 import numpy as np
 import zarr
+from zarr.core.sync import sync
 from zarr.storage import LocalStore, ZipStore
 
 from diffusion_framework.data.contract import POSE_DIM
@@ -42,7 +43,7 @@ def _register_image_codecs() -> None:
         import imagecodecs.numcodecs
     except ImportError:  # pragma: no cover - imagecodecs is in the `codecs` extra
         return            # plain (blosc) stores still read; JPEG ones fail naming the codec
-    imagecodecs.numcodecs.register_codecs()
+    imagecodecs.numcodecs.register_codecs(verbose=False)
 
 
 def open_dp_root(path: str | os.PathLike) -> zarr.Group:
@@ -67,12 +68,22 @@ def open_dp_root(path: str | os.PathLike) -> zarr.Group:
     return root
 
 
-def _read(root: zarr.Group, path: str, name: str, rows: slice = slice(None)) -> np.ndarray:
+def _read(root: zarr.Group, path: str, name: str, rows: slice | None = None) -> np.ndarray | zarr.Array:
+    """The rows of array `path` (None: the array itself, opened and so checked)."""
     try:
-        return np.asarray(root[path][rows])
+        return root[path] if rows is None else np.asarray(root[path][rows])
     except Exception as exc:  # any codec / store failure of a foreign file is bad input
         raise InteropError(f"{name}: cannot read {path} ({type(exc).__name__}: {exc}); expected a zarr v2 array "
                            "with a numcodecs codec (blosc, zstd, imagecodecs_jpeg2k, imagecodecs_jpegxl, ...)") from exc
+
+
+def data_keys(root: zarr.Group, name: str) -> list[str]:
+    """The arrays under data/, each opened (so an unreadable one is named). Listed from the store:
+    zarr's own listing fails as a whole, without the key, on an array with an unknown codec."""
+    async def names() -> list[str]:
+        return [n async for n in root.store.list_dir("data") if not n.startswith(".")]
+
+    return sorted(k for k in sync(names()) if isinstance(_read(root, f"data/{k}", name), zarr.Array))
 
 
 def checked_episode_ends(ends: np.ndarray, rows: Mapping[str, int], name: str) -> np.ndarray:
@@ -127,10 +138,10 @@ def read_dp_episodes(root: zarr.Group, name: str, mapping: dict[str, keymap.Expr
     """(data, meta) per episode of a DP/UMI buffer, mapped to our keys."""
     if "robot_eef_pose" not in mapping:
         raise InteropError(f"{name}: no robot pose found in data/ (looked for {' or '.join(DP_DEFAULTS['robot_eef_pose'])}); "
-                           f"keys are {sorted(root['data'].array_keys())}; name it with --map robot_eef_pose=...")
+                           f"keys are {data_keys(root, name)}; name it with --map robot_eef_pose=...")
     used = sorted({s.key for expr in mapping.values() for s in expr})
-    ends = checked_episode_ends(_read(root, "meta/episode_ends", name),
-                                {k: root[f"data/{k}"].shape[0] for k in used}, name)
+    ends = checked_episode_ends(_read(root, "meta/episode_ends", name, slice(None)),
+                                {k: _read(root, f"data/{k}", name).shape[0] for k in used}, name)
     source_metas = root["meta"].attrs.get("episodes")   # written by our export-dp
     if not (isinstance(source_metas, list) and len(source_metas) == len(ends)):
         source_metas = [{} for _ in ends]
@@ -158,7 +169,7 @@ def import_dp(src: str | os.PathLike, out: str | os.PathLike, *, overrides: Mapp
               force: bool = False, image_compressor: str = "lz4") -> ImportReport:
     """A Diffusion Policy / UMI replay buffer at `src` as a new ReplayBuffer at `out`."""
     root = open_dp_root(src)
-    available = sorted(root["data"].array_keys())
+    available = data_keys(root, str(src))
     mapping = keymap.resolve(DP_DEFAULTS, overrides, available, str(src))
     report = ImportReport(out=str(out))
     report.note(f"keys: {keymap.describe(mapping)}")
@@ -192,7 +203,7 @@ def export_dp(buffer: str | os.PathLike, out: str | os.PathLike, *, image_codec:
         store = ZipStore(tmp, mode="w")
         try:
             root = zarr.open_group(store, mode="w", zarr_format=2)
-            data = root.require_group("data")
+            data = root.create_group("data")
             for key, (row_shape, dtype) in rb.schema().items():
                 rows = 1 if is_image_key(key) else max(1, min(LOWDIM_CHUNK_ROWS, rb.n_steps))
                 arr = data.create_array(key, shape=(rb.n_steps, *row_shape), dtype=dtype, chunks=(rows, *row_shape),
@@ -201,9 +212,8 @@ def export_dp(buffer: str | os.PathLike, out: str | os.PathLike, *, image_codec:
                 for start in range(0, rb.n_steps, block_rows):
                     stop = min(start + block_rows, rb.n_steps)
                     arr[start:stop] = reader.read(start, stop)
-            meta = root.require_group("meta")
+            meta = root.create_group("meta", attributes={"episodes": rb.episode_metas()})  # a zip entry is written once
             meta.create_array("episode_ends", data=rb.episode_ends, chunks=(max(1, rb.n_episodes),))
-            meta.attrs["episodes"] = rb.episode_metas()
         finally:
             store.close()
     return rb
