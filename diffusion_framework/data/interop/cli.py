@@ -10,7 +10,7 @@ from diffusion_framework.data.interop import dp_zarr, lerobot
 from diffusion_framework.data.interop.errors import InteropError
 from diffusion_framework.data.interop.importing import DEFAULT_FPS, META_DEFAULTS, parse_meta_args
 from diffusion_framework.data.interop.keymap import parse_map_args
-from diffusion_framework.data.interop.video import DEFAULT_CRF
+from diffusion_framework.data.interop.video import DEFAULT_CRF, PIX_FMTS
 from diffusion_framework.data.replay_buffer import ReplayBufferError
 
 MAP_HELP = ("TARGET=SOURCE[+SOURCE...]: build our key TARGET from source keys, concatenated on the last axis; "
@@ -96,7 +96,7 @@ def add_export_dp(sub: argparse._SubParsersAction) -> None:
 
 def _export_lerobot(args: argparse.Namespace) -> int:
     def action():
-        info = lerobot.export_lerobot(args.buffer, args.out, crf=args.crf, robot_type=args.robot_type, force=args.force)
+        info = lerobot.export_lerobot(args.buffer, args.out, crf=args.crf, pix_fmt=args.pix_fmt, robot_type=args.robot_type, force=args.force)
         return [f"wrote {args.out}: LeRobotDataset {info['codebase_version']}, {info['total_episodes']} episodes, "
                 f"{info['total_frames']} frames at {info['fps']:g} fps, features {', '.join(info['features'])}"]
     return _run(action)
@@ -108,12 +108,14 @@ def add_export_lerobot(sub: argparse._SubParsersAction) -> None:
         description="Write a buffer as a LeRobotDataset v3.0 (parquet + H.264 mp4, one file of each kind): "
                     "observation.state = robot_eef_pose + robot_gripper_pwm, action, observation.images.<camera>, "
                     "timestamp = frame_index / fps, absolute_timestamp = ours; episode metadata (operator, case, "
-                    "camera_setup, success, start_time, arranger, extra_meta) as episode columns. Frames are lossy "
-                    "(mean error about 1 uint8 level at the default crf). "
+                    "camera_setup, success, start_time, arranger, extra_meta) as episode columns. Frames are lossy: "
+                    "mean error about 1 uint8 level at the defaults (crf 10, yuv444p), measured on 32x32 frames. "
                     "Example: python -m diffusion_framework.data export-lerobot data/x.zarr lerobot/x")
     p.add_argument("buffer", type=Path)
     p.add_argument("out", type=Path, help="the dataset directory to write")
     p.add_argument("--crf", type=int, default=DEFAULT_CRF, help=f"H.264 quality, 0 best .. 51 worst (default {DEFAULT_CRF})")
+    p.add_argument("--pix-fmt", choices=PIX_FMTS, default=PIX_FMTS[0],
+                   help="yuv444p: full colour resolution (default); yuv420p: plays in browsers, even sizes only")
     p.add_argument("--robot-type", default="unknown", help="info.json's robot_type (default unknown)")
     p.add_argument("--force", action="store_true", help=FORCE_HELP)
     p.set_defaults(run=_export_lerobot)

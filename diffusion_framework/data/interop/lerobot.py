@@ -13,7 +13,7 @@ Layout (LeRobot's own, one file of each kind)::
                                                 timestamp (frame_index / fps, episode relative, as LeRobot
                                                 checks it), absolute_timestamp (ours, float64, as recorded),
                                                 frame_index, episode_index, index, task_index
-    videos/observation.images.<camera>/chunk-000/file-000.mp4   all episodes' frames, H.264
+    videos/observation.images.<camera>/chunk-000/file-000.mp4   all episodes' frames, H.264 (yuv444p or yuv420p)
 """
 from __future__ import annotations
 
@@ -30,7 +30,7 @@ from diffusion_framework.data.interop import keymap
 from diffusion_framework.data.interop.errors import InteropError
 from diffusion_framework.data.interop.importing import ImportReport, write_buffer
 from diffusion_framework.data.interop.staging import staged_output
-from diffusion_framework.data.interop.video import DEFAULT_CRF, PIX_FMT, VIDEO_CODEC_NAME, VideoReader, VideoWriter
+from diffusion_framework.data.interop.video import DEFAULT_CRF, PIX_FMTS, VIDEO_CODEC_NAME, VideoReader, VideoWriter
 from diffusion_framework.data.replay_buffer import ReplayBuffer, is_image_key
 
 CODEBASE_VERSION = "v3.0"
@@ -110,7 +110,7 @@ def _scalar_feature(dtype: str) -> dict[str, Any]:
     return {"dtype": dtype, "shape": [1], "names": None}
 
 
-def _features(cameras: dict[str, tuple[int, int]], fps: float) -> dict[str, Any]:
+def _features(cameras: dict[str, tuple[int, int]], fps: float, pix_fmt: str) -> dict[str, Any]:
     features: dict[str, Any] = {
         STATE: {"dtype": "float32", "shape": [ACTION_DIM], "names": STATE_NAMES},
         ACTION: {"dtype": "float32", "shape": [ACTION_DIM], "names": STATE_NAMES},
@@ -118,7 +118,7 @@ def _features(cameras: dict[str, tuple[int, int]], fps: float) -> dict[str, Any]
     for camera, (h, w) in cameras.items():
         features[IMAGES + camera] = {
             "dtype": "video", "shape": [h, w, 3], "names": ["height", "width", "channels"],
-            "info": {"video.height": h, "video.width": w, "video.codec": VIDEO_CODEC_NAME, "video.pix_fmt": PIX_FMT,
+            "info": {"video.height": h, "video.width": w, "video.codec": VIDEO_CODEC_NAME, "video.pix_fmt": pix_fmt,
                      "video.is_depth_map": False, "video.fps": fps, "video.channels": 3, "has_audio": False}}
     features["timestamp"] = _scalar_feature("float32")
     features[ABSOLUTE_TIMESTAMP] = _scalar_feature("float64")
@@ -135,7 +135,7 @@ def _common_fps(rb: ReplayBuffer) -> float:
 
 
 def export_lerobot(buffer: str | os.PathLike, out: str | os.PathLike, *, crf: int = DEFAULT_CRF,
-                   robot_type: str = "unknown", force: bool = False) -> dict[str, Any]:
+                   pix_fmt: str = PIX_FMTS[0], robot_type: str = "unknown", force: bool = False) -> dict[str, Any]:
     """Our buffer as a LeRobotDataset v3.0 directory at `out`; returns its info.json."""
     pa = _pyarrow()
     rb = ReplayBuffer.open(buffer, mode="r")
@@ -157,7 +157,7 @@ def export_lerobot(buffer: str | os.PathLike, out: str | os.PathLike, *, crf: in
         data_path = tmp / DATA_PATH.format(chunk_index=0, file_index=0)
         data_path.parent.mkdir(parents=True)
         writer = pa.parquet.ParquetWriter(data_path, data_schema)
-        videos = {c: VideoWriter(tmp / VIDEO_PATH.format(video_key=IMAGES + c, chunk_index=0, file_index=0), fps, h, w, crf)
+        videos = {c: VideoWriter(tmp / VIDEO_PATH.format(video_key=IMAGES + c, chunk_index=0, file_index=0), fps, h, w, crf, pix_fmt)
                   for c, (h, w) in cameras.items()}
         episodes: dict[str, list] = {k: [] for k in ("episode_index", "tasks", "length", "data/chunk_index",
                                                        "data/file_index", "dataset_from_index", "dataset_to_index")}
@@ -211,7 +211,7 @@ def export_lerobot(buffer: str | os.PathLike, out: str | os.PathLike, *, crf: in
             "chunks_size": CHUNKS_SIZE, "data_files_size_in_mb": 100, "video_files_size_in_mb": 200,
             "fps": fps, "splits": {"train": f"0:{rb.n_episodes}"},
             "data_path": DATA_PATH, "video_path": VIDEO_PATH if cameras else None,
-            "features": _features(cameras, fps),
+            "features": _features(cameras, fps, pix_fmt),
         }
         (tmp / INFO_PATH).write_text(json.dumps(info, indent=4))
         image_shape = (3, 1, 1)

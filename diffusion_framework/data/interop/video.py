@@ -11,8 +11,10 @@ from diffusion_framework.data.interop.errors import InteropError
 
 VIDEO_CODEC = "libx264"       # H.264: decodable everywhere (LeRobot's own readers, browsers)
 VIDEO_CODEC_NAME = "h264"     # as info.json's video.codec names it
-PIX_FMT = "yuv420p"
-DEFAULT_CRF = 10              # x264 constant quality: 0 lossless (in yuv420p), 23 x264's default
+# yuv444p keeps full colour resolution (mean error ~1 uint8 level at crf 10 on colourful 32x32 frames,
+# ~5 with yuv420p); yuv420p is what browsers play (LeRobot's online visualiser) and needs even sizes.
+PIX_FMTS = ("yuv444p", "yuv420p")
+DEFAULT_CRF = 10              # x264 constant quality: 0 best, 23 x264's default, 51 worst
 
 
 def frame_rate(fps: float) -> Fraction:
@@ -22,16 +24,20 @@ def frame_rate(fps: float) -> Fraction:
 class VideoWriter:
     """Frames appended episode after episode to one mp4; frame i has pts i (time i / fps)."""
 
-    def __init__(self, path: Path, fps: float, height: int, width: int, crf: int = DEFAULT_CRF) -> None:
-        if height % 2 or width % 2:
-            raise InteropError(f"{path}: frames are {height}x{width}; {PIX_FMT} video needs even height and width")
+    def __init__(self, path: Path, fps: float, height: int, width: int, crf: int = DEFAULT_CRF,
+                 pix_fmt: str = PIX_FMTS[0]) -> None:
+        if pix_fmt not in PIX_FMTS:
+            raise InteropError(f"unknown pixel format {pix_fmt!r}; expected one of {PIX_FMTS}")
+        if pix_fmt == "yuv420p" and (height % 2 or width % 2):
+            raise InteropError(f"{path}: frames are {height}x{width}; yuv420p video needs even height and width "
+                               "(use yuv444p)")
         path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
         self.frames = 0
         self._container = av.open(str(path), mode="w")
         rate = frame_rate(fps)
         self._stream = self._container.add_stream(VIDEO_CODEC, rate=rate)
-        self._stream.width, self._stream.height, self._stream.pix_fmt = width, height, PIX_FMT
+        self._stream.width, self._stream.height, self._stream.pix_fmt = width, height, pix_fmt
         self._stream.time_base = 1 / rate
         self._stream.options = {"crf": str(crf), "g": "2"}   # a key frame every 2 frames: fast seeking, as LeRobot does
 
