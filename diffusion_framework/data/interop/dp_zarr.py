@@ -53,6 +53,9 @@ def open_dp_root(path: str | os.PathLike) -> zarr.Group:
     if not path.exists():
         raise InteropError(f"{path} does not exist; expected a Diffusion Policy replay buffer "
                            "(a .zarr.zip file or a .zarr directory)")
+    if (path / "zarr.json").is_file():
+        raise InteropError(f"{path} is a zarr v3 store (our own buffer format needs no import); "
+                           "expected a zarr v2 Diffusion Policy replay buffer")
     _register_image_codecs()
     try:
         store = ZipStore(path, mode="r") if path.is_file() else LocalStore(path, read_only=True)
@@ -178,7 +181,7 @@ def import_dp(src: str | os.PathLike, out: str | os.PathLike, *, overrides: Mapp
         report.note(f"source keys not imported (add them with --map TARGET=KEY): {', '.join(skipped)}")
     episodes = read_dp_episodes(root, str(src), mapping, gripper_scale=gripper_scale, gripper_offset=gripper_offset,
                                 report=report)
-    return write_buffer(out, episodes, report=report, overrides=meta, fps=fps, force=force,
+    return write_buffer(out, episodes, source=str(src), report=report, overrides=meta, fps=fps, force=force,
                         image_compressor=image_compressor)
 
 

@@ -12,7 +12,7 @@ import numpy as np
 
 from diffusion_framework.data.interop.errors import InteropError
 from diffusion_framework.data.interop.staging import staged_output
-from diffusion_framework.data.replay_buffer import REQUIRED_META, ReplayBuffer
+from diffusion_framework.data.replay_buffer import REQUIRED_META, ReplayBuffer, ReplayBufferError
 
 DEFAULT_FPS = 10.0
 # What an imported episode gets for each required field its source does not have. start_time and
@@ -101,16 +101,19 @@ def complete_episode(data: dict[str, np.ndarray], meta: Mapping[str, Any], overr
 
 
 def write_buffer(out: str | os.PathLike, episodes: Iterable[tuple[dict[str, np.ndarray], dict[str, Any]]], *,
-                 report: ImportReport, overrides: Mapping[str, Any], fps: float | None, force: bool = False,
-                 image_compressor: str = "lz4") -> ImportReport:
-    """A new ReplayBuffer at `out` holding `episodes` ((data, meta) pairs, meta possibly partial),
-    written under a temporary name and renamed when complete (removed on any error)."""
+                 source: str, report: ImportReport, overrides: Mapping[str, Any], fps: float | None,
+                 force: bool = False, image_compressor: str = "lz4") -> ImportReport:
+    """A new ReplayBuffer at `out` holding `episodes` ((data, meta) pairs from `source`, meta possibly
+    partial), written under a temporary name and renamed when complete (removed on any error)."""
     with staged_output(out, force) as tmp:
         with ReplayBuffer.create(tmp, image_compressor=image_compressor) as rb:
-            for data, meta in episodes:
+            for i, (data, meta) in enumerate(episodes):
                 data, meta = complete_episode(data, meta, overrides, fps, report)
-                rb.add_episode(data, meta)
+                try:
+                    rb.add_episode(data, meta)
+                except ReplayBufferError as exc:  # the mapped episode breaks our contract: say where it came from
+                    raise InteropError(f"{source}, episode {i}: {exc} (check the key map: --map)") from exc
             if rb.n_episodes == 0:
-                raise InteropError(f"{report.out}: the source has no episodes")
+                raise InteropError(f"{source}: the source has no episodes")
             report.episodes, report.steps = rb.n_episodes, rb.n_steps
     return report

@@ -307,6 +307,16 @@ def _episode_meta(row: Mapping[str, Any]) -> dict[str, Any]:
     return meta
 
 
+def _video_location(row: Mapping[str, Any], key: str, root: Path) -> tuple[int, int, float]:
+    """(chunk_index, file_index, from_timestamp) of one episode's frames of video `key`."""
+    columns = [f"videos/{key}/{c}" for c in ("chunk_index", "file_index", "from_timestamp")]
+    missing = [c for c in columns if row.get(c) is None]
+    if missing:
+        raise InteropError(f"{root / 'meta/episodes'}: episode {row['episode_index']} has no {missing}; "
+                           "expected where its frames are in each video file")
+    return int(row[columns[0]]), int(row[columns[1]]), float(row[columns[2]])
+
+
 def read_lerobot_episodes(root: Path, info: dict[str, Any], mapping: dict[str, keymap.Expression],
                           report: ImportReport) -> Iterator[tuple[dict[str, np.ndarray], dict[str, Any]]]:
     """(data, meta) per episode of a LeRobot v3 dataset, mapped to our keys."""
@@ -341,13 +351,13 @@ def read_lerobot_episodes(root: Path, info: dict[str, Any], mapping: dict[str, k
             for target, expression in mapping.items():
                 if is_image_key(target):
                     key = expression[0].key
-                    video = root / info["video_path"].format(video_key=key, chunk_index=row[f"videos/{key}/chunk_index"],
-                                                             file_index=row[f"videos/{key}/file_index"])
+                    chunk, file, start = _video_location(row, key, root)
+                    video = root / info["video_path"].format(video_key=key, chunk_index=chunk, file_index=file)
                     if key not in readers or readers[key].path != video:
                         if key in readers:
                             readers[key].close()
                         readers[key] = VideoReader(video, fps)
-                    data[target] = readers[key].take(round(row[f"videos/{key}/from_timestamp"] * fps), n)
+                    data[target] = readers[key].take(round(start * fps), n)
                 else:
                     data[target] = keymap.gather(expression, read)
             if ABSOLUTE_TIMESTAMP in episode.column_names:
@@ -363,12 +373,11 @@ def read_lerobot_episodes(root: Path, info: dict[str, Any], mapping: dict[str, k
 
 
 def import_lerobot(src: str | os.PathLike, out: str | os.PathLike, *, overrides: Mapping[str, keymap.Expression | None],
-                   meta: Mapping[str, Any], fps: float | None = None, force: bool = False,
-                   image_compressor: str = "lz4") -> ImportReport:
+                   meta: Mapping[str, Any], force: bool = False, image_compressor: str = "lz4") -> ImportReport:
     """A LeRobotDataset v3 directory at `src` as a new ReplayBuffer at `out`."""
     root = Path(src)
     info = read_info(root)
     report = ImportReport(out=str(out))
     mapping = _lerobot_mapping(info, overrides, str(root), report)
-    return write_buffer(out, read_lerobot_episodes(root, info, mapping, report), report=report, overrides=meta,
-                        fps=fps, force=force, image_compressor=image_compressor)
+    return write_buffer(out, read_lerobot_episodes(root, info, mapping, report), source=str(root), report=report,
+                        overrides=meta, fps=None, force=force, image_compressor=image_compressor)
