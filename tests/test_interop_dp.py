@@ -114,6 +114,8 @@ def test_export_dp_is_read_by_zarr_v2_and_imports_back_unchanged(our_buffer, tmp
     code, stdout, err = run(capsys, "export-dp", our_buffer.path, out, "--image-codec", codec)
     assert code == 0, err
     assert leftovers(tmp_path, "export.zarr.zip") == ["export.zarr.zip"]
+    code, _, err = run(capsys, "export-dp", our_buffer.path, out)
+    assert code == 2 and "already exists" in err
     root = zarr.open_group(ZipStore(out, mode="r"), mode="r", zarr_format=2)
     np.testing.assert_array_equal(root["meta/episode_ends"][:], our_buffer.episode_ends)
     for key in our_buffer.keys():

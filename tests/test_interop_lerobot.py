@@ -120,6 +120,21 @@ def test_round_trip_ours_lerobot_ours_is_exact_for_numbers(our_buffer, tmp_path,
     assert max(errors) < VIDEO_MAE, errors
 
 
+def test_export_lerobot_failing_midway_leaves_nothing_and_refuses_to_overwrite(our_buffer, tmp_path, rng, capsys):
+    odd = tmp_path / "odd.zarr"
+    with ReplayBuffer.create(odd) as rb:
+        ep = {k: v for k, v in our_buffer.get_episode(0).items() if k != "camera_1"}
+        rb.add_episode({**ep, "camera_0": rng.integers(0, 256, (10, 33, 31, 3), np.uint8)}, our_buffer.episode_meta(0))
+    code, _, err = run(capsys, "export-lerobot", odd, tmp_path / "lerobot", "--pix-fmt", "yuv420p")
+    assert code == 2 and "odd.zarr camera_0: frames are 33x31" in err and "even height and width" in err
+    assert leftovers(tmp_path, "lerobot") == []
+    (tmp_path / "lerobot").mkdir()
+    code, _, err = run(capsys, "export-lerobot", our_buffer.path, tmp_path / "lerobot")
+    assert code == 2 and "already exists" in err and "--force" in err
+    assert run(capsys, "export-lerobot", our_buffer.path, tmp_path / "lerobot", "--force")[0] == 0
+    assert (tmp_path / "lerobot/meta/info.json").is_file() and leftovers(tmp_path, "lerobot") == ["lerobot"]
+
+
 def test_import_lerobot_bad_input_is_one_clear_error_and_leaves_no_output(lerobot_dir, tmp_path, capsys):
     src, _ = lerobot_dir
     out = tmp_path / "out.zarr"

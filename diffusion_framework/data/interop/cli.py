@@ -96,9 +96,11 @@ def add_export_dp(sub: argparse._SubParsersAction) -> None:
 
 def _export_lerobot(args: argparse.Namespace) -> int:
     def action():
-        info = lerobot.export_lerobot(args.buffer, args.out, crf=args.crf, pix_fmt=args.pix_fmt, robot_type=args.robot_type, force=args.force)
+        info, skipped = lerobot.export_lerobot(args.buffer, args.out, crf=args.crf, pix_fmt=args.pix_fmt,
+                                               robot_type=args.robot_type, force=args.force)
         return [f"wrote {args.out}: LeRobotDataset {info['codebase_version']}, {info['total_episodes']} episodes, "
-                f"{info['total_frames']} frames at {info['fps']:g} fps, features {', '.join(info['features'])}"]
+                f"{info['total_frames']} frames at {info['fps']:g} fps, features {', '.join(info['features'])}"
+                ] + ([f"  note: keys not exported: {', '.join(skipped)}"] if skipped else [])
     return _run(action)
 
 

@@ -30,7 +30,8 @@ from diffusion_framework.data.interop import keymap
 from diffusion_framework.data.interop.errors import InteropError
 from diffusion_framework.data.interop.importing import ImportReport, write_buffer
 from diffusion_framework.data.interop.staging import staged_output
-from diffusion_framework.data.interop.video import DEFAULT_CRF, PIX_FMTS, VIDEO_CODEC_NAME, VideoReader, VideoWriter
+from diffusion_framework.data.interop.video import (DEFAULT_CRF, PIX_FMTS, VIDEO_CODEC_NAME, VideoReader, VideoWriter,
+                                                    check_frame_size)
 from diffusion_framework.data.replay_buffer import ReplayBuffer, is_image_key
 
 CODEBASE_VERSION = "v3.0"
@@ -134,90 +135,106 @@ def _common_fps(rb: ReplayBuffer) -> float:
     return rates[0]
 
 
+def _frame_columns(ep: dict[str, np.ndarray], rows: slice, episode: int, task_index: int, fps: float) -> dict[str, np.ndarray]:
+    """One episode's rows of data/*.parquet."""
+    n = rows.stop - rows.start
+    frame_index = np.arange(n, dtype=np.int64)
+    return {
+        STATE: np.concatenate([ep["robot_eef_pose"], ep["robot_gripper_pwm"]], axis=1).astype(np.float32),
+        ACTION: ep["action"].astype(np.float32),
+        "timestamp": (frame_index / fps).astype(np.float32),
+        ABSOLUTE_TIMESTAMP: ep["timestamp"],
+        "frame_index": frame_index,
+        "episode_index": np.full(n, episode, np.int64),
+        "index": np.arange(rows.start, rows.stop, dtype=np.int64),
+        "task_index": np.full(n, task_index, np.int64),
+    }
+
+
+def _episode_row(episode: int, meta: Mapping[str, Any], rows: slice, video_spans: Mapping[str, tuple[float, float]]) -> dict[str, Any]:
+    """One row of meta/episodes/*.parquet: where the episode is, and our metadata."""
+    row: dict[str, Any] = {"episode_index": episode, "tasks": [meta["task"]], "length": rows.stop - rows.start,
+                           "data/chunk_index": 0, "data/file_index": 0,
+                           "dataset_from_index": rows.start, "dataset_to_index": rows.stop}
+    for key, (start, stop) in video_spans.items():
+        row.update({f"videos/{key}/chunk_index": 0, f"videos/{key}/file_index": 0,
+                    f"videos/{key}/from_timestamp": start, f"videos/{key}/to_timestamp": stop})
+    row.update({"meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0})
+    row.update({key: meta[key] for key in META_COLUMNS if key in meta})
+    row[EXTRA_META] = json.dumps({k: v for k, v in meta.items() if k not in (*META_COLUMNS, "task", "fps")})
+    return row
+
+
+def _info(rb: ReplayBuffer, fps: float, cameras: dict[str, tuple[int, int]], tasks: list[str], pix_fmt: str,
+          robot_type: str) -> dict[str, Any]:
+    return {
+        "codebase_version": CODEBASE_VERSION, "robot_type": robot_type,
+        "total_episodes": rb.n_episodes, "total_frames": rb.n_steps, "total_tasks": len(tasks),
+        "chunks_size": CHUNKS_SIZE, "data_files_size_in_mb": 100, "video_files_size_in_mb": 200,  # LeRobot's limits
+        "fps": fps, "splits": {"train": f"0:{rb.n_episodes}"},
+        "data_path": DATA_PATH, "video_path": VIDEO_PATH if cameras else None,
+        "features": _features(cameras, fps, pix_fmt),
+    }
+
+
 def export_lerobot(buffer: str | os.PathLike, out: str | os.PathLike, *, crf: int = DEFAULT_CRF,
-                   pix_fmt: str = PIX_FMTS[0], robot_type: str = "unknown", force: bool = False) -> dict[str, Any]:
-    """Our buffer as a LeRobotDataset v3.0 directory at `out`; returns its info.json."""
+                   pix_fmt: str = PIX_FMTS[0], robot_type: str = "unknown",
+                   force: bool = False) -> tuple[dict[str, Any], list[str]]:
+    """Our buffer as a LeRobotDataset v3.0 directory at `out`; returns its info.json and the keys
+    left out (neither a camera nor part of state / action / timestamp)."""
     pa = _pyarrow()
     rb = ReplayBuffer.open(buffer, mode="r")
-    missing = [k for k in ("robot_eef_pose", "robot_gripper_pwm", "action", "timestamp") if k not in rb]
+    lowdim = ["robot_eef_pose", "robot_gripper_pwm", "action", "timestamp"]
+    missing = [k for k in lowdim if k not in rb]
     if missing or rb.n_episodes == 0:
         raise InteropError(f"{rb.name}: cannot export to LeRobot: " + (f"missing keys {missing}" if missing else "no episodes"))
     fps = _common_fps(rb)
     schema = rb.schema()
     cameras = {k: schema[k][0][:2] for k in rb.keys() if is_image_key(k)}
+    for camera, (h, w) in cameras.items():
+        check_frame_size(pix_fmt, h, w, f"{rb.name} {camera}")
     metas = rb.episode_metas()
     tasks = list(dict.fromkeys(m["task"] for m in metas))
-    stats = {key: RunningStats() for key in [STATE, ACTION, *(IMAGES + c for c in cameras), "timestamp", ABSOLUTE_TIMESTAMP,
-                                             "frame_index", "episode_index", "index", "task_index"]}
     vec = pa.list_(pa.float32(), ACTION_DIM)
     data_schema = pa.schema([(STATE, vec), (ACTION, vec), ("timestamp", pa.float32()), (ABSOLUTE_TIMESTAMP, pa.float64()),
-                             ("frame_index", pa.int64()), ("episode_index", pa.int64()), ("index", pa.int64()),
-                             ("task_index", pa.int64())])
+                             *((k, pa.int64()) for k in ("frame_index", "episode_index", "index", "task_index"))])
+    stats = {**{name: RunningStats() for name in data_schema.names}, **{IMAGES + c: RunningStats() for c in cameras}}
+    episode_rows = []
     with staged_output(out, force) as tmp:
         data_path = tmp / DATA_PATH.format(chunk_index=0, file_index=0)
         data_path.parent.mkdir(parents=True)
         writer = pa.parquet.ParquetWriter(data_path, data_schema)
-        videos = {c: VideoWriter(tmp / VIDEO_PATH.format(video_key=IMAGES + c, chunk_index=0, file_index=0), fps, h, w, crf, pix_fmt)
-                  for c, (h, w) in cameras.items()}
-        episodes: dict[str, list] = {k: [] for k in ("episode_index", "tasks", "length", "data/chunk_index",
-                                                       "data/file_index", "dataset_from_index", "dataset_to_index")}
+        videos = {c: VideoWriter(tmp / VIDEO_PATH.format(video_key=IMAGES + c, chunk_index=0, file_index=0),
+                                 fps, h, w, crf, pix_fmt) for c, (h, w) in cameras.items()}
         try:
             for i, meta in enumerate(metas):
-                ep = rb.get_episode(i)
-                s = rb.episode_slice(i)
-                n = s.stop - s.start
-                frame_index = np.arange(n, dtype=np.int64)
-                columns = {
-                    STATE: np.concatenate([ep["robot_eef_pose"], ep["robot_gripper_pwm"]], axis=1).astype(np.float32),
-                    ACTION: ep["action"].astype(np.float32),
-                    "timestamp": (frame_index / fps).astype(np.float32),
-                    ABSOLUTE_TIMESTAMP: ep["timestamp"],
-                    "frame_index": frame_index,
-                    "episode_index": np.full(n, i, np.int64),
-                    "index": np.arange(s.start, s.stop, dtype=np.int64),
-                    "task_index": np.full(n, tasks.index(meta["task"]), np.int64),
-                }
-                writer.write_table(pa.table({k: pa.FixedSizeListArray.from_arrays(pa.array(v.ravel()), ACTION_DIM) if v.ndim == 2
-                                             else pa.array(v) for k, v in columns.items()}, schema=data_schema))
+                ep, rows = rb.get_episode(i, keys=[*lowdim, *cameras]), rb.episode_slice(i)
+                columns = _frame_columns(ep, rows, i, tasks.index(meta["task"]), fps)
+                writer.write_table(pa.table({k: pa.FixedSizeListArray.from_arrays(pa.array(v.ravel()), ACTION_DIM)
+                                             if v.ndim == 2 else pa.array(v) for k, v in columns.items()}, schema=data_schema))
                 for key, value in columns.items():
                     stats[key].add(value)
+                spans = {}
                 for camera, video in videos.items():
-                    stats[IMAGES + camera].add(ep[camera] / 255.0, axes=(0, 1, 2))
-                    episodes.setdefault(f"videos/{IMAGES + camera}/chunk_index", []).append(0)
-                    episodes.setdefault(f"videos/{IMAGES + camera}/file_index", []).append(0)
-                    episodes.setdefault(f"videos/{IMAGES + camera}/from_timestamp", []).append(video.frames / fps)
+                    stats[IMAGES + camera].add(ep[camera] / 255.0, axes=(0, 1, 2))   # per channel, in [0, 1]
+                    start = video.frames / fps
                     video.write(ep[camera])
-                    episodes.setdefault(f"videos/{IMAGES + camera}/to_timestamp", []).append(video.frames / fps)
-                for key, value in [("episode_index", i), ("tasks", [meta["task"]]), ("length", n), ("data/chunk_index", 0),
-                                   ("data/file_index", 0), ("dataset_from_index", s.start), ("dataset_to_index", s.stop)]:
-                    episodes[key].append(value)
-                for key in META_COLUMNS:
-                    episodes.setdefault(key, []).append(meta.get(key))
-                extra = {k: v for k, v in meta.items() if k not in (*META_COLUMNS, "task", "fps")}
-                episodes.setdefault(EXTRA_META, []).append(json.dumps(extra))
+                    spans[IMAGES + camera] = (start, video.frames / fps)
+                episode_rows.append(_episode_row(i, meta, rows, spans))
         finally:
             writer.close()
             for video in videos.values():
                 video.close()
-        episodes["meta/episodes/chunk_index"] = [0] * len(metas)
-        episodes["meta/episodes/file_index"] = [0] * len(metas)
         episodes_path = tmp / EPISODES_PATH.format(chunk_index=0, file_index=0)
         episodes_path.parent.mkdir(parents=True)
-        pa.parquet.write_table(pa.table({k: v for k, v in episodes.items() if any(x is not None for x in v)}), episodes_path)
+        columns = list(dict.fromkeys(k for row in episode_rows for k in row))
+        pa.parquet.write_table(pa.table({k: [row.get(k) for row in episode_rows] for k in columns}), episodes_path)
         pa.parquet.write_table(_tasks_table(tasks), tmp / TASKS_PATH)
-        info = {
-            "codebase_version": CODEBASE_VERSION, "robot_type": robot_type,
-            "total_episodes": rb.n_episodes, "total_frames": rb.n_steps, "total_tasks": len(tasks),
-            "chunks_size": CHUNKS_SIZE, "data_files_size_in_mb": 100, "video_files_size_in_mb": 200,
-            "fps": fps, "splits": {"train": f"0:{rb.n_episodes}"},
-            "data_path": DATA_PATH, "video_path": VIDEO_PATH if cameras else None,
-            "features": _features(cameras, fps, pix_fmt),
-        }
+        info = _info(rb, fps, cameras, tasks, pix_fmt, robot_type)
         (tmp / INFO_PATH).write_text(json.dumps(info, indent=4))
-        image_shape = (3, 1, 1)
         (tmp / STATS_PATH).write_text(json.dumps(
-            {k: v.as_dict(image_shape if k.startswith(IMAGES) else None) for k, v in stats.items()}, indent=4))
-    return info
+            {k: v.as_dict((3, 1, 1) if k.startswith(IMAGES) else None) for k, v in stats.items()}, indent=4))
+    return info, [k for k in rb.keys() if k not in (*lowdim, *cameras)]
 
 
 # ---------------------------------------------------------------------- import

@@ -21,16 +21,20 @@ def frame_rate(fps: float) -> Fraction:
     return Fraction(fps).limit_denominator(1001)
 
 
+def check_frame_size(pix_fmt: str, height: int, width: int, what: str) -> None:
+    """Whether frames of this size can be encoded in `pix_fmt`; `what` names them in the error."""
+    if pix_fmt not in PIX_FMTS:
+        raise InteropError(f"unknown pixel format {pix_fmt!r}; expected one of {PIX_FMTS}")
+    if pix_fmt == "yuv420p" and (height % 2 or width % 2):
+        raise InteropError(f"{what}: frames are {height}x{width}; yuv420p video needs even height and width (use yuv444p)")
+
+
 class VideoWriter:
     """Frames appended episode after episode to one mp4; frame i has pts i (time i / fps)."""
 
     def __init__(self, path: Path, fps: float, height: int, width: int, crf: int = DEFAULT_CRF,
                  pix_fmt: str = PIX_FMTS[0]) -> None:
-        if pix_fmt not in PIX_FMTS:
-            raise InteropError(f"unknown pixel format {pix_fmt!r}; expected one of {PIX_FMTS}")
-        if pix_fmt == "yuv420p" and (height % 2 or width % 2):
-            raise InteropError(f"{path}: frames are {height}x{width}; yuv420p video needs even height and width "
-                               "(use yuv444p)")
+        check_frame_size(pix_fmt, height, width, str(path))
         path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
         self.frames = 0
