@@ -116,11 +116,12 @@ def test_round_trip_ours_lerobot_ours_is_exact_for_numbers(our_buffer, tmp_path,
             assert got[key].dtype == ours[key].dtype
             np.testing.assert_array_equal(got[key], ours[key], err_msg=key)
         errors += [mean_abs_error(got[c], ours[c]) for c in ("camera_0", "camera_1")]
-        assert back.episode_meta(i) == our_buffer.episode_meta(i)
+        meta = back.episode_meta(i)
+        assert meta.pop("imported_from")["episode"] == i and meta == our_buffer.episode_meta(i)
     assert max(errors) < VIDEO_MAE, errors
 
 
-def test_export_lerobot_failing_midway_leaves_nothing_and_refuses_to_overwrite(our_buffer, tmp_path, rng, capsys):
+def test_export_lerobot_checks_frame_sizes_first_and_refuses_to_overwrite(our_buffer, tmp_path, rng, capsys):
     odd = tmp_path / "odd.zarr"
     with ReplayBuffer.create(odd) as rb:
         ep = {k: v for k, v in our_buffer.get_episode(0).items() if k != "camera_1"}

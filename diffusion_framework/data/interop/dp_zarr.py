@@ -108,10 +108,11 @@ def checked_episode_ends(ends: np.ndarray, rows: Mapping[str, int], name: str) -
     return ends
 
 
-def _gripper(values: np.ndarray, source: str, scale: float, offset: float, report: ImportReport) -> np.ndarray:
+def _gripper(values: np.ndarray, source: str, scale: float, offset: float, report: ImportReport, name: str) -> np.ndarray:
+    """robot_gripper_pwm from the source's gripper column: as is, or linearly converted (and said so)."""
     values = values.reshape(len(values), -1)
     if values.shape[1] != 1:
-        raise InteropError(f"gripper source {source} has {values.shape[1]} columns; expected 1 "
+        raise InteropError(f"{name}: gripper source {source} has {values.shape[1]} columns; expected 1 "
                            "(choose one with --map robot_gripper_pwm=KEY[i:i+1])")
     if source == GRIPPER:
         return values
@@ -120,7 +121,8 @@ def _gripper(values: np.ndarray, source: str, scale: float, offset: float, repor
     return scale * values.astype(np.float64) + offset
 
 
-def _action(action: np.ndarray | None, pose: np.ndarray, gripper: np.ndarray, report: ImportReport) -> np.ndarray:
+def _action(action: np.ndarray | None, pose: np.ndarray, gripper: np.ndarray, report: ImportReport,
+            name: str) -> np.ndarray:
     """A 7-column action (target pose + gripper) from what the source has."""
     if action is None:
         report.note("the source has no action: action[t] = robot_eef_pose, robot_gripper_pwm at t+1 "
@@ -133,7 +135,7 @@ def _action(action: np.ndarray | None, pose: np.ndarray, gripper: np.ndarray, re
         return np.concatenate([action, gripper.astype(action.dtype)], axis=-1)
     if action.shape[1] == POSE_DIM + 1:
         return action
-    raise InteropError(f"source action has {action.shape[1]} columns; expected 6 (target pose) or 7 (pose + gripper)")
+    raise InteropError(f"{name}: action has {action.shape[1]} columns; expected 6 (target pose) or 7 (pose + gripper)")
 
 
 def read_dp_episodes(root: zarr.Group, name: str, mapping: dict[str, keymap.Expression], *, gripper_scale: float,
@@ -160,9 +162,12 @@ def read_dp_episodes(root: zarr.Group, name: str, mapping: dict[str, keymap.Expr
             return cache[key]
 
         data = {target: keymap.gather(expr, read) for target, expr in mapping.items()}
-        data[GRIPPER] = (_gripper(data[GRIPPER], "+".join(map(str, mapping[GRIPPER])), gripper_scale, gripper_offset, report)
-                         if GRIPPER in mapping else np.zeros((stop - start, 1), np.float32))
-        data["action"] = _action(data.get("action"), data["robot_eef_pose"], data[GRIPPER], report)
+        if GRIPPER in mapping:
+            source = "+".join(map(str, mapping[GRIPPER]))
+            data[GRIPPER] = _gripper(data[GRIPPER], source, gripper_scale, gripper_offset, report, name)
+        else:
+            data[GRIPPER] = np.zeros((stop - start, 1), np.float32)
+        data["action"] = _action(data.get("action"), data["robot_eef_pose"], data[GRIPPER], report, name)
         yield data, {**source_metas[i], "imported_from": {"source": name, "format": "zarr v2 replay buffer",
                                                           "episode": i, "notes": list(report.notes)}}
 

@@ -383,6 +383,8 @@ def read_lerobot_episodes(root: Path, info: dict[str, Any], mapping: dict[str, k
                 data["timestamp"] = meta.get("start_time", 0.0) + read("timestamp").astype(np.float64)
                 report.note("timestamp = start_time (0 if unknown) + the dataset's episode-relative timestamp")
             meta.setdefault("fps", fps)
+            meta["imported_from"] = {"source": str(root), "format": f"LeRobotDataset {info['codebase_version']}",
+                                     "episode": i, "notes": list(report.notes)}
             yield data, meta
     finally:
         for reader in readers.values():
