@@ -83,10 +83,11 @@ def add_export_dp(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "export-dp", help="our buffer -> Diffusion Policy zarr v2 replay buffer (.zarr.zip)",
         description="Write a buffer as a Diffusion Policy replay buffer: a zarr v2 zip with data/<key> "
-                    "(frames chunked one per chunk) and meta/episode_ends; our episode metadata goes to meta's "
-                    "attributes. Diffusion Policy's ReplayBuffer.copy_from_path reads it (register imagecodecs' "
-                    "codecs first for jpeg2k). Example: python -m diffusion_framework.data export-dp data/x.zarr x.zarr.zip")
-    p.add_argument("buffer", type=Path)
+                    "(one frame per chunk) and meta/episode_ends; our episode metadata goes to meta's attributes. "
+                    "Diffusion Policy / UMI load such a zip with ReplayBuffer.copy_from_store("
+                    "zarr.ZipStore(path, mode='r'), store=zarr.MemoryStore()) after imagecodecs' register_codecs() "
+                    "(for jpeg2k). Example: python -m diffusion_framework.data export-dp data/x.zarr x.zarr.zip")
+    p.add_argument("buffer", type=Path, help="our replay buffer (.zarr directory)")
     p.add_argument("out", type=Path, help="the zip to write, e.g. x.zarr.zip")
     p.add_argument("--image-codec", choices=("jpeg2k", "none"), default="jpeg2k",
                    help="frames as lossless JPEG 2000 (imagecodecs_jpeg2k, default) or uncompressed")
@@ -113,7 +114,7 @@ def add_export_lerobot(sub: argparse._SubParsersAction) -> None:
                     "camera_setup, success, start_time, arranger, extra_meta) as episode columns. Frames are lossy: "
                     "mean error about 1 uint8 level at the defaults (crf 10, yuv444p), measured on 32x32 frames. "
                     "Example: python -m diffusion_framework.data export-lerobot data/x.zarr lerobot/x")
-    p.add_argument("buffer", type=Path)
+    p.add_argument("buffer", type=Path, help="our replay buffer (.zarr directory)")
     p.add_argument("out", type=Path, help="the dataset directory to write")
     p.add_argument("--crf", type=int, default=DEFAULT_CRF, help=f"H.264 quality, 0 best .. 51 worst (default {DEFAULT_CRF})")
     p.add_argument("--pix-fmt", choices=PIX_FMTS, default=PIX_FMTS[0],

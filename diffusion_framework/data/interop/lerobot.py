@@ -171,7 +171,7 @@ def _info(rb: ReplayBuffer, fps: float, cameras: dict[str, tuple[int, int]], tas
         "codebase_version": CODEBASE_VERSION, "robot_type": robot_type,
         "total_episodes": rb.n_episodes, "total_frames": rb.n_steps, "total_tasks": len(tasks),
         "chunks_size": CHUNKS_SIZE, "data_files_size_in_mb": 100, "video_files_size_in_mb": 200,  # LeRobot's limits
-        "fps": fps, "splits": {"train": f"0:{rb.n_episodes}"},
+        "fps": int(fps) if fps.is_integer() else fps, "splits": {"train": f"0:{rb.n_episodes}"},
         "data_path": DATA_PATH, "video_path": VIDEO_PATH if cameras else None,
         "features": _features(cameras, fps, pix_fmt),
     }
