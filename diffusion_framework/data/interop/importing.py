@@ -78,15 +78,15 @@ def complete_episode(data: dict[str, np.ndarray], meta: Mapping[str, Any], overr
                      fps: float | None, report: ImportReport) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """The episode with every required metadata field and a `timestamp` array.
 
-    Precedence per field: --meta override, then the source's own value, then (start_time, fps) the
-    source's timestamps, then META_DEFAULTS (reported). fps given on the command line wins over
-    timestamps; timestamps missing in the source are start_time + frame / fps (reported)."""
+    Precedence per field: --meta override, then (fps) the `fps` argument, then the source's own
+    value, then (start_time, fps) the source's timestamps, then META_DEFAULTS (reported).
+    Timestamps missing in the source are start_time + frame / fps (reported)."""
     meta = {**meta, **overrides}
     timestamp = data.get("timestamp")
-    if "fps" not in meta:
-        measured = fps_from_timestamps(timestamp) if timestamp is not None and fps is None else None
-        if fps is not None or measured is not None:
-            meta["fps"] = fps if fps is not None else measured
+    if fps is not None and "fps" not in overrides:
+        meta["fps"] = fps
+    elif "fps" not in meta and timestamp is not None and (measured := fps_from_timestamps(timestamp)) is not None:
+        meta["fps"] = measured
     if "start_time" not in meta and timestamp is not None:
         meta["start_time"] = float(timestamp[0])
     for key, default in META_DEFAULTS.items():
