@@ -6,7 +6,7 @@ import sys
 from pathlib import Path
 
 from diffusion_framework.data.codecs import IMAGE_COMPRESSORS
-from diffusion_framework.data.interop import dp_zarr, lerobot
+from diffusion_framework.data.interop import dp_zarr, lerobot_export, lerobot_import
 from diffusion_framework.data.interop.errors import InteropError
 from diffusion_framework.data.interop.importing import DEFAULT_FPS, META_DEFAULTS, parse_meta_args
 from diffusion_framework.data.interop.keymap import parse_map_args
@@ -66,7 +66,8 @@ def add_import_dp(sub: argparse._SubParsersAction) -> None:
     p.add_argument("out", type=Path, help="the new buffer, e.g. data/imported.zarr")
     p.add_argument("--fps", type=float, default=None,
                    help=f"frame rate (default: from the source's timestamps, else {DEFAULT_FPS:g})")
-    p.add_argument("--gripper-scale", type=float, default=1.0, help="gripper PWM per unit of the source's gripper value (default 1)")
+    p.add_argument("--gripper-scale", type=float, default=1.0,
+                   help="gripper PWM per unit of the source's gripper value (default 1)")
     p.add_argument("--gripper-offset", type=float, default=0.0, help="gripper PWM at source value 0 (default 0)")
     _import_options(p)
     p.set_defaults(run=_import_dp)
@@ -97,7 +98,7 @@ def add_export_dp(sub: argparse._SubParsersAction) -> None:
 
 def _export_lerobot(args: argparse.Namespace) -> int:
     def action():
-        info, skipped = lerobot.export_lerobot(args.buffer, args.out, crf=args.crf, pix_fmt=args.pix_fmt,
+        info, skipped = lerobot_export.export_lerobot(args.buffer, args.out, crf=args.crf, pix_fmt=args.pix_fmt,
                                                robot_type=args.robot_type, force=args.force)
         return [f"wrote {args.out}: LeRobotDataset {info['codebase_version']}, {info['total_episodes']} episodes, "
                 f"{info['total_frames']} frames at {info['fps']:g} fps, features {', '.join(info['features'])}"
@@ -125,19 +126,20 @@ def add_export_lerobot(sub: argparse._SubParsersAction) -> None:
 
 
 def _import_lerobot(args: argparse.Namespace) -> int:
-    return _run(lambda: lerobot.import_lerobot(
+    return _run(lambda: lerobot_import.import_lerobot(
         args.src, args.out, overrides=parse_map_args(args.map), meta=parse_meta_args(args.meta), force=args.force,
         image_compressor=args.image_compressor).lines())
 
 
 def add_import_lerobot(sub: argparse._SubParsersAction) -> None:
-    defaults = "; ".join(f"{t} <- {' or '.join(c)}" for t, c in lerobot.LEROBOT_DEFAULTS.items())
+    defaults = "; ".join(f"{t} <- {' or '.join(c)}" for t, c in lerobot_import.LEROBOT_DEFAULTS.items())
     p = sub.add_parser(
         "import-lerobot", help="LeRobotDataset v3.0 directory -> our buffer",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Import a LeRobotDataset v3.0 directory (meta/info.json, parquet data, mp4 videos).",
         epilog=f"default key map: {defaults};\n"
-               "  without observation.images.camera_* features, video features in name order become camera_0, camera_1, ...\n"
+               "  without observation.images.camera_* features, video features in name order become\n"
+               "  camera_0, camera_1, ...\n"
                "timestamp: absolute_timestamp if present, else start_time + the relative timestamp.\n"
                "examples:\n"
                "  python -m diffusion_framework.data import-lerobot lerobot/x data/x.zarr\n"

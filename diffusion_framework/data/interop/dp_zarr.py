@@ -142,7 +142,8 @@ def read_dp_episodes(root: zarr.Group, name: str, mapping: dict[str, keymap.Expr
                      gripper_offset: float, report: ImportReport) -> Iterator[tuple[dict[str, np.ndarray], dict[str, Any]]]:
     """(data, meta) per episode of a DP/UMI buffer, mapped to our keys."""
     if "robot_eef_pose" not in mapping:
-        raise InteropError(f"{name}: no robot pose found in data/ (looked for {' or '.join(DP_DEFAULTS['robot_eef_pose'])}); "
+        looked_for = " or ".join(DP_DEFAULTS["robot_eef_pose"])
+        raise InteropError(f"{name}: no robot pose found in data/ (looked for {looked_for}); "
                            f"keys are {data_keys(root, name)}; name it with --map robot_eef_pose=...")
     used = sorted({s.key for expr in mapping.values() for s in expr})
     ends = checked_episode_ends(_read(root, "meta/episode_ends", name, slice(None)),
