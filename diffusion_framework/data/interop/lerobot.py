@@ -1,0 +1,47 @@
+"""LeRobotDataset v3.0: the layout both directions share (written and read with pyarrow and PyAV,
+no `lerobot` dependency).
+
+Layout (LeRobot's own, one file of each kind)::
+
+    meta/info.json                              codebase_version "v3.0", fps, features, path templates
+    meta/stats.json                             per feature min / max / mean / std / count
+    meta/tasks.parquet                          task_index, task (pandas index "task", as LeRobot reads it)
+    meta/episodes/chunk-000/file-000.parquet    one row per episode: length, tasks, where its rows and
+                                                frames are (dataset_from/to_index, videos/<key>/from/to_timestamp),
+                                                plus our metadata (operator, case, camera_setup, success,
+                                                start_time, arranger, extra_meta as JSON)
+    data/chunk-000/file-000.parquet             observation.state [7] = pose + gripper PWM, action [7],
+                                                timestamp (frame_index / fps, episode relative, as LeRobot
+                                                checks it), absolute_timestamp (ours, float64, as recorded),
+                                                frame_index, episode_index, index, task_index
+    videos/observation.images.<camera>/chunk-000/file-000.mp4   all episodes' frames, H.264 (yuv444p or yuv420p)
+
+Export and import are `lerobot_export` and `lerobot_import`.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+CODEBASE_VERSION = "v3.0"
+CHUNKS_SIZE = 1000
+DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
+EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+INFO_PATH, STATS_PATH, TASKS_PATH = "meta/info.json", "meta/stats.json", "meta/tasks.parquet"
+STATE, ACTION, IMAGES = "observation.state", "action", "observation.images."
+ABSOLUTE_TIMESTAMP = "absolute_timestamp"
+STATE_NAMES = ["x", "y", "z", "rx", "ry", "rz", "gripper_pwm"]
+# Our episode metadata as episode columns (task lives in `tasks`, fps in info.json); the rest goes
+# to `extra_meta` as one JSON object.
+META_COLUMNS = ("operator", "case", "camera_setup", "success", "start_time", "arranger")
+EXTRA_META = "extra_meta"
+
+
+def pyarrow_module() -> Any:
+    """pyarrow with its parquet submodule; a clear ImportError naming the extra if missing."""
+    try:
+        import pyarrow
+        import pyarrow.parquet  # noqa: F401 - the submodule the callers use
+    except ImportError as exc:  # pragma: no cover - pyarrow is in the `lerobot` extra
+        raise ImportError("LeRobot datasets need pyarrow: pip install -e '.[lerobot]'") from exc
+    return pyarrow
