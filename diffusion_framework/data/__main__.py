@@ -1,4 +1,7 @@
-"""`python -m diffusion_framework.data inspect data/x.zarr [--json]`: what is in a buffer."""
+"""`python -m diffusion_framework.data inspect data/x.zarr [--json]`: what is in a buffer.
+
+`view BUFFER --episode i [--save ep.rrd]`: an episode in rerun; `video BUFFER --episode i OUT.mp4`:
+an episode as an mp4 (see `<command> --help`)."""
 from __future__ import annotations
 
 import argparse
@@ -12,6 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from diffusion_framework.data import video, view
+from diffusion_framework.data.episodes import EpisodeViewError
 from diffusion_framework.data.replay_buffer import ReplayBuffer, ReplayBufferError
 
 
@@ -118,7 +123,15 @@ def main(argv: list[str] | None = None) -> int:
     inspect.add_argument("path", type=Path)
     inspect.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     inspect.add_argument("--validate", action="store_true", help="also run the full consistency check")
+    view.add_command(sub)
+    video.add_command(sub)
     args = parser.parse_args(argv)
+    if "run" in args:  # a command of its own module
+        try:
+            return args.run(args)
+        except (ReplayBufferError, EpisodeViewError, IndexError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
     try:
         rb = ReplayBuffer.open(args.path, mode="r")
         summary = buffer_summary(rb)

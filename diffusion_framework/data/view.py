@@ -1,0 +1,115 @@
+"""`python -m diffusion_framework.data view BUFFER --episode i [--save ep.rrd]`: an episode in rerun.
+
+Both cameras, the robot state and the commanded action over time, on two timelines: `step` (the
+episode's row) and `time` (its timestamps). For an evaluation trial (an eval dir's rollouts.zarr),
+the action chunks the policy predicted are drawn too, one line per chunk beside the executed
+action (`action/<name>/chunk_<k>`), from the trial's action log (trials/.../actions.npz).
+Without --save the rerun viewer is spawned; with it the recording is written to an .rrd file
+(open it later with `rerun ep.rrd`). Needs the `viewer` extra: pip install -e .[viewer]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from diffusion_framework.data.episodes import ACTION_NAMES, POSE_NAMES, Episode, cameras_of, read_episode
+
+TRIAL_LOG = "actions.npz"  # eval/recording.py's TrialRecorder, beside the trial's trial.json
+
+
+@dataclass(frozen=True)
+class PredictedChunks:
+    """A trial's predicted chunks: `action` (chunks, horizon, 7) due at `action_time` (chunks, horizon);
+    NaN pads chunks shorter than the longest."""
+
+    action: np.ndarray
+    action_time: np.ndarray
+
+
+def predicted_chunks(buffer: Path, index: int) -> PredictedChunks | None:
+    """The chunks of the evaluation trial that is episode `index` of `buffer` (an eval dir's
+    rollouts.zarr, its trials under trials/), or None where the episode is no recorded trial."""
+    trials = Path(buffer).parent / "trials"
+    for summary in sorted(trials.glob("**/trial.json")) if trials.is_dir() else ():
+        if json.loads(summary.read_text()).get("episode") == index and (summary.parent / TRIAL_LOG).is_file():
+            with np.load(summary.parent / TRIAL_LOG) as log:
+                return PredictedChunks(log["action"], log["action_time"])
+    return None
+
+
+def log_episode(rec, episode: Episode, cameras: list[str], chunks: PredictedChunks | None) -> None:
+    """Log the episode into the rerun recording stream `rec`."""
+    import rerun as rr
+
+    data = episode.data
+    rec.log("meta", rr.TextDocument(json.dumps(episode.meta, indent=2)), static=True)
+    timestamps = data["timestamp"]
+    series = {f"state/{name}": data["robot_eef_pose"][:, i] for i, name in enumerate(POSE_NAMES)}
+    series["state/gripper_pwm"] = data["robot_gripper_pwm"][:, 0]
+    series.update({f"action/{name}/executed": data["action"][:, i] for i, name in enumerate(ACTION_NAMES)})
+    for t, stamp in enumerate(timestamps):
+        rec.set_time("step", sequence=t)
+        rec.set_time("time", timestamp=float(stamp))
+        for camera in cameras:
+            rec.log(f"camera/{camera}", rr.Image(data[camera][t]))
+        for path, values in series.items():
+            rec.log(path, rr.Scalars(float(values[t])))
+    if chunks is not None:
+        log_chunks(rec, chunks, timestamps)
+
+
+def log_chunks(rec, chunks: PredictedChunks, timestamps: np.ndarray) -> None:
+    """Each predicted chunk as its own line per action dimension, at the steps its actions were due."""
+    import rerun as rr
+
+    for k, (actions, due) in enumerate(zip(chunks.action, chunks.action_time)):
+        valid = np.isfinite(due)
+        steps = np.searchsorted(timestamps, due[valid] - 1e-9)  # the row commanded at (or just after) the due time
+        for i, name in enumerate(ACTION_NAMES):
+            rec.send_columns(f"action/{name}/chunk_{k:04d}",
+                             indexes=[rr.TimeColumn("step", sequence=steps),
+                                      rr.TimeColumn("time", timestamp=due[valid])],
+                             columns=rr.Scalars.columns(scalars=actions[valid, i].astype(np.float64)))
+
+
+def record_episode(buffer: Path, index: int, save: Path | None) -> None:
+    """Episode `index` of `buffer` into `save` (.rrd), or to a spawned viewer when `save` is None."""
+    import rerun as rr
+
+    episode = read_episode(buffer, index)
+    cameras = cameras_of(episode, buffer)
+    rec = rr.RecordingStream("diffusion_framework", recording_id=f"{Path(buffer).resolve()}#{episode.index}")
+    if save is not None:
+        save.parent.mkdir(parents=True, exist_ok=True)
+        rec.save(save)
+    else:
+        rec.spawn()
+    rec.send_recording_name(f"{Path(buffer).name} episode {episode.index}")
+    log_episode(rec, episode, cameras, predicted_chunks(buffer, episode.index))
+    rec.disconnect()  # flushes everything to the file or the viewer
+
+
+def add_command(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser("view", help="show an episode in the rerun viewer, or save it as an .rrd",
+                            description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("buffer", type=Path, help="a replay buffer (.zarr), e.g. <eval dir>/rollouts.zarr")
+    parser.add_argument("--episode", type=int, required=True, help="episode index (negative: from the end)")
+    parser.add_argument("--save", type=Path, help="write the recording to this .rrd instead of spawning the viewer")
+    parser.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        import rerun  # noqa: F401
+    except ImportError:
+        print("error: `view` needs rerun, the `viewer` extra: pip install -e .[viewer]", file=sys.stderr)
+        return 2
+    record_episode(args.buffer, args.episode, args.save)
+    if args.save is not None:
+        print(f"wrote {args.save} (open it with: rerun {args.save})")
+    return 0
