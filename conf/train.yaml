@@ -87,6 +87,7 @@ logging:
   mode: offline                  # offline | online | disabled
   project: diffusion_framework
   name: null                     # default: the run dir relative to outputs/train
+  group: null                    # default: a multirun's sweep dir (its runs side by side); tags: task/encoder/denoiser
 
 hydra:
   run:

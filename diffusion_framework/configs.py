@@ -30,6 +30,7 @@ from diffusion_framework.experiments.scale import Scale
 from diffusion_framework.experiments.table1 import Table1
 from diffusion_framework.eval.evaluate import EvalPolicyConfig
 from diffusion_framework.eval.rollout import RolloutConfig
+from diffusion_framework.eval.wandb_report import EvalLoggingConfig
 from diffusion_framework.model.optimizer import AdamWRecipeConfig
 
 CONF_DIR = os.path.normpath(os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "conf"))
@@ -42,7 +43,7 @@ SCHEMAS = {
                "spacemouse": SpaceMouseTeleopConfig, "quest": QuestTeleopConfig},
     "ballot": {"sim": SimBallotConfig, "terminal": TerminalBallotConfig},
     "optimizer": {"adamw": AdamWRecipeConfig},
-    "eval": {"policy": EvalPolicyConfig, "rollout": RolloutConfig},
+    "eval": {"policy": EvalPolicyConfig, "rollout": RolloutConfig, "logging": EvalLoggingConfig},
     "study": {"table1": Table1, "demo_scaling": DemoScaling, "multitask_finetune": MultitaskFinetune,
               "camera_placement": CameraPlacement},
     "study/scale": {"paper": Scale, "cpu_small": Scale},

@@ -26,8 +26,9 @@ def shared_tiny_run(tmp_path_factory) -> str:
 
 
 def eval_overrides(run_dir: str, eval_dir: str, **extra) -> list[str]:
-    """A quick sweep on the sim: two cases, two trials each, short trials, 2 DDIM steps, erring evaluators."""
+    """A quick sweep on the sim: two cases, two trials each, short trials, 2 DDIM steps, erring evaluators,
+    no wandb run."""
     values = {"run_dir": run_dir, "eval_dir": eval_dir, "cases": "[0,1]", "n_trials": 2,
               "rollout.time_limit_s": 1.2, "policy.num_inference_steps": 2, "progress": "false",
-              "ballot.error_rate": 0.3, "stop_key": "null", **extra}
+              "ballot.error_rate": 0.3, "stop_key": "null", "logging.mode": "disabled", **extra}
     return [f"{k}={v}" for k, v in values.items()]

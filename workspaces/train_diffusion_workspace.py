@@ -12,13 +12,14 @@ import numpy as np
 import torch
 from diffusers.optimization import get_scheduler
 from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf, open_dict
 from torch.profiler import record_function
 from torch.utils.data import DataLoader
 from tqdm.auto import tqdm
 
 from diffusion_framework.common.checkpoint import copy_checkpoint, load_checkpoint
-from diffusion_framework.common.logging import RunLogger
+from diffusion_framework.common.logging import RunLogger, run_tags
 from diffusion_framework.common.manifest import (RunManifest, architecture_label, manifest_path, policy_file_path,
                                                  read_manifest, write_manifest)
 from diffusion_framework.data.contract import POSITION, PWM
@@ -52,6 +53,19 @@ def run_name(output_dir: str) -> str:
 def command_line_tasks() -> list[str] | None:
     """The tasks of a `task=[a,b]` command line under Hydra, else None."""
     return task_names_from_overrides(HydraConfig.get().overrides.task) if HydraConfig.initialized() else None
+
+
+def run_tasks(cfg: DictConfig) -> list[str]:
+    """The tasks a run trains on: those of `task=[a,b]`, else the task's name."""
+    return command_line_tasks() or [str(cfg.task.name)]
+
+
+def sweep_group() -> str | None:
+    """The wandb group of a Hydra multirun's jobs: its sweep dir; None outside a multirun."""
+    if not HydraConfig.initialized():
+        return None
+    hydra_cfg = HydraConfig.get()
+    return str(hydra_cfg.sweep.dir) if hydra_cfg.mode == RunMode.MULTIRUN else None
 
 
 def dataset_paths(cfg: DictConfig) -> list[str]:
@@ -262,7 +276,7 @@ class TrainDiffusionWorkspace(BaseWorkspace):
                       for key in self.model.normalizer.keys()}
         encoder, denoiser = self.choices["encoder"], self.choices["denoiser"]
         return RunManifest(
-            tasks=command_line_tasks() or [str(cfg.task.name)], encoder=encoder, denoiser=denoiser,
+            tasks=run_tasks(cfg), encoder=encoder, denoiser=denoiser,
             architecture=architecture_label(encoder, denoiser),
             filters=OmegaConf.to_container(cfg.dataset.filters, resolve=True) if cfg.dataset.filters else None,
             val_ratio=float(cfg.dataset.val_ratio), max_episodes=cfg.dataset.max_episodes, splits=splits,
@@ -311,7 +325,9 @@ class TrainDiffusionWorkspace(BaseWorkspace):
         self.setup()
         name = cfg.logging.name or run_name(self.output_dir)
         logger = RunLogger(self.output_dir, mode=cfg.logging.mode, project=cfg.logging.project, name=name,
-                           config=self.resolved_config(), run_id=self.wandb_run_id)
+                           config=self.resolved_config(), run_id=self.wandb_run_id,
+                           group=cfg.logging.group or sweep_group(), job_type="train",
+                           tags=run_tags(run_tasks(cfg), self.choices["encoder"], self.choices["denoiser"]))
         self.wandb_run_id = logger.run_id
         last_epoch = min(self.num_epochs, cfg.training.stop_after_epoch or math.inf)
         try:

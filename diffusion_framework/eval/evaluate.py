@@ -2,7 +2,8 @@
 
 ``evaluate(cfg)`` is what ``eval_real.py`` calls with the composed ``conf/eval_real.yaml``.
 Optionally the chosen checkpoint is evaluated again on held-out trials (``heldout_trials``),
-and the sim's layouts are drawn from another seed than training's (``case_seed``).
+and the sim's layouts are drawn from another seed than training's (``case_seed``). The result is
+shared as a wandb run (``logging.*``, offline by default: eval/wandb_report.py).
 """
 from __future__ import annotations
 
@@ -22,6 +23,7 @@ from diffusion_framework.eval.sweep import (CheckpointInfo, RolloutResult, Trial
                                              run_heldout, run_sweep)
 from diffusion_framework.eval.votes import FILENAME, TrialKey, VoteStore
 from diffusion_framework.eval.vpr import VPRTable
+from diffusion_framework.eval.wandb_report import share_evaluation
 
 log = logging.getLogger(__name__)
 
@@ -230,6 +232,7 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
                            f"steps, {pcfg.precision}", heldout_trials=heldout_trials, layouts=layouts,
                     operator_evaluators=judges_own_data)
     summary = write_report(eval_dir, table, checkpoints, info, heldout=heldout, trials=trials)
+    share_evaluation(cfg.logging, eval_dir, run_dir, summary)
     best = summary["best"]
     log.info("VPR per checkpoint and case:\n%s\nbest: %s\nreport: %s", markdown_table(table, checkpoints),
              best["note"] if best else "none (no complete trial)", os.path.join(eval_dir, "report.md"))
