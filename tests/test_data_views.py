@@ -1,6 +1,7 @@
 """`python -m diffusion_framework.data view` (rerun) and `video` (mp4): an episode to look at."""
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from collections import Counter
@@ -15,6 +16,7 @@ from diffusion_framework.env.action_queue import ActionCounts
 from diffusion_framework.env.env import Submitted
 from diffusion_framework.eval.recording import TrialRecorder
 from helpers_data import episode_meta, make_episode
+from helpers_eval import eval_overrides, shared_tiny_run
 
 LENGTH = 12
 
@@ -115,3 +117,25 @@ def test_video_errors_name_the_problem(eval_dir, tmp_path, capsys):
     assert main(["video", str(tmp_path / "missing.zarr"), "--episode", "0", str(tmp_path / "x.mp4")]) == 2
     assert "does not exist" in capsys.readouterr().err
     assert not (tmp_path / "x.mp4").exists()
+
+
+def test_a_real_evaluation_trial_views_with_its_chunks_and_as_video(tmp_path_factory, tmp_path):
+    """One sim trial of a tiny trained policy: the .rrd has a line per chunk it predicted, the video a
+    frame per executed step."""
+    from diffusion_framework.configs import compose_config
+    from diffusion_framework.eval.evaluate import evaluate
+
+    run_dir = shared_tiny_run(tmp_path_factory)
+    eval_dir = tmp_path / "eval"
+    evaluate(compose_config("eval_real", eval_overrides(run_dir, str(eval_dir), cases="[0]", n_trials=1,
+                                                        checkpoints="['checkpoints/epoch=0002.ckpt']")))
+    [trial] = [json.load(open(p)) for p in eval_dir.glob("trials/**/trial.json")]
+    out = tmp_path / "trial.rrd"
+    assert main(["view", str(eval_dir / "rollouts.zarr"), "--episode", str(trial["episode"]), "--save", str(out)]) == 0
+    rows = rrd_rows(out)
+    chunks = [e for e in rows if e.startswith("/action/z/chunk_")]
+    assert len(chunks) == trial["policy_steps"] > 0 and all(rows[e] == 4 for e in chunks)  # n_action_steps=4
+    assert rows["/camera/camera_1"] == rows["/action/z/executed"] == trial["executed"]
+    assert main(["video", str(eval_dir / "rollouts.zarr"), "--episode", str(trial["episode"]),
+                 str(tmp_path / "trial.mp4")]) == 0
+    assert len(decoded(tmp_path / "trial.mp4")) == trial["executed"]

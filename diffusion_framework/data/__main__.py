@@ -1,7 +1,4 @@
-"""`python -m diffusion_framework.data inspect data/x.zarr [--json]`: what is in a buffer.
-
-`view BUFFER --episode i [--save ep.rrd]`: an episode in rerun; `video BUFFER --episode i OUT.mp4`:
-an episode as an mp4 (see `<command> --help`)."""
+"""`python -m diffusion_framework.data inspect data/x.zarr [--json]`: what is in a buffer."""
 from __future__ import annotations
 
 import argparse

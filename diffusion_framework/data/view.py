@@ -18,9 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from diffusion_framework.data.episodes import ACTION_NAMES, POSE_NAMES, Episode, cameras_of, read_episode
-
-TRIAL_LOG = "actions.npz"  # eval/recording.py's TrialRecorder, beside the trial's trial.json
-
+from diffusion_framework.eval.recording import ACTION_LOG
 
 @dataclass(frozen=True)
 class PredictedChunks:
@@ -34,12 +32,19 @@ class PredictedChunks:
 def predicted_chunks(buffer: Path, index: int) -> PredictedChunks | None:
     """The chunks of the evaluation trial that is episode `index` of `buffer` (an eval dir's
     rollouts.zarr, its trials under trials/), or None where the episode is no recorded trial."""
-    trials = Path(buffer).parent / "trials"
-    for summary in sorted(trials.glob("**/trial.json")) if trials.is_dir() else ():
-        if json.loads(summary.read_text()).get("episode") == index and (summary.parent / TRIAL_LOG).is_file():
-            with np.load(summary.parent / TRIAL_LOG) as log:
+    for summary in sorted((Path(buffer).parent / "trials").glob("**/trial.json")):
+        if json.loads(summary.read_text()).get("episode") == index and (summary.parent / ACTION_LOG).is_file():
+            with np.load(summary.parent / ACTION_LOG) as log:
                 return PredictedChunks(log["action"], log["action_time"])
     return None
+
+
+def send_series(rec, path: str, steps: np.ndarray, times: np.ndarray, values: np.ndarray) -> None:
+    """One line of scalars at rows `steps` (the `step` timeline) and `times` (the `time` timeline)."""
+    import rerun as rr
+
+    rec.send_columns(path, indexes=[rr.TimeColumn("step", sequence=steps), rr.TimeColumn("time", timestamp=times)],
+                     columns=rr.Scalars.columns(scalars=np.asarray(values, np.float64)))
 
 
 def log_episode(rec, episode: Episode, cameras: list[str], chunks: PredictedChunks | None) -> None:
@@ -49,32 +54,29 @@ def log_episode(rec, episode: Episode, cameras: list[str], chunks: PredictedChun
     data = episode.data
     rec.log("meta", rr.TextDocument(json.dumps(episode.meta, indent=2)), static=True)
     timestamps = data["timestamp"]
-    series = {f"state/{name}": data["robot_eef_pose"][:, i] for i, name in enumerate(POSE_NAMES)}
-    series["state/gripper_pwm"] = data["robot_gripper_pwm"][:, 0]
-    series.update({f"action/{name}/executed": data["action"][:, i] for i, name in enumerate(ACTION_NAMES)})
     for t, stamp in enumerate(timestamps):
         rec.set_time("step", sequence=t)
         rec.set_time("time", timestamp=float(stamp))
         for camera in cameras:
             rec.log(f"camera/{camera}", rr.Image(data[camera][t]))
-        for path, values in series.items():
-            rec.log(path, rr.Scalars(float(values[t])))
+    steps = np.arange(len(timestamps))
+    for i, name in enumerate(POSE_NAMES):
+        send_series(rec, f"state/{name}", steps, timestamps, data["robot_eef_pose"][:, i])
+    send_series(rec, "state/gripper_pwm", steps, timestamps, data["robot_gripper_pwm"][:, 0])
+    for i, name in enumerate(ACTION_NAMES):
+        send_series(rec, f"action/{name}/executed", steps, timestamps, data["action"][:, i])
     if chunks is not None:
         log_chunks(rec, chunks, timestamps)
 
 
 def log_chunks(rec, chunks: PredictedChunks, timestamps: np.ndarray) -> None:
-    """Each predicted chunk as its own line per action dimension, at the steps its actions were due."""
-    import rerun as rr
-
+    """Each predicted chunk as a line of its own per action dimension, beside the executed action,
+    at the rows its actions were due (the row commanded at, or just after, the due time)."""
     for k, (actions, due) in enumerate(zip(chunks.action, chunks.action_time)):
-        valid = np.isfinite(due)
-        steps = np.searchsorted(timestamps, due[valid] - 1e-9)  # the row commanded at (or just after) the due time
+        valid = np.isfinite(due)  # NaN pads a chunk shorter than the longest
+        rows = np.searchsorted(timestamps, due[valid] - 1e-9)
         for i, name in enumerate(ACTION_NAMES):
-            rec.send_columns(f"action/{name}/chunk_{k:04d}",
-                             indexes=[rr.TimeColumn("step", sequence=steps),
-                                      rr.TimeColumn("time", timestamp=due[valid])],
-                             columns=rr.Scalars.columns(scalars=actions[valid, i].astype(np.float64)))
+            send_series(rec, f"action/{name}/chunk_{k:04d}", rows, due[valid], actions[valid, i])
 
 
 def record_episode(buffer: Path, index: int, save: Path | None) -> None:

@@ -118,6 +118,9 @@ class CameraVideos(TickSink):
         return self.written
 
 
+ACTION_LOG = "actions.npz"  # a trial's action log, beside its trial.json
+
+
 class TrialRecorder:
     """A trial's action log: each predicted chunk, its due times and what the env did with it."""
 
@@ -134,7 +137,8 @@ class TrialRecorder:
                            "counts": [int(v) for v in submitted.counts.as_dict().values()]})
 
     def write(self, summary: Mapping[str, Any], videos: Mapping[str, str], fps: float) -> dict[str, Any]:
-        """Write ``actions.npz`` and ``trial.json`` (naming the trial's ``videos``); returns the summary."""
+        """Write the action log (``actions.npz``) and ``trial.json`` (naming the trial's ``videos``); returns the
+        summary."""
         os.makedirs(self.record_dir, exist_ok=True)
         n = len(self.steps)
         horizon = max((len(s["actions"]) for s in self.steps), default=0)
@@ -145,7 +149,7 @@ class TrialRecorder:
             actions[i, :len(s["actions"])] = s["actions"]
             times[i, :len(s["timestamps"])] = s["timestamps"]
             queued[i, :len(s["queued"])] = s["queued"]
-        np.savez(os.path.join(self.record_dir, "actions.npz"),
+        np.savez(os.path.join(self.record_dir, ACTION_LOG),
                  obs_time=np.array([s["obs_time"] for s in self.steps], np.float64),
                  action_time=times, action=actions, queued=queued,
                  counts=np.array([s["counts"] for s in self.steps], np.int64).reshape(n, len(COUNT_KEYS)),

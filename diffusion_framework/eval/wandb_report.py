@@ -7,6 +7,7 @@ so nothing needs a login. `share_evaluation` is what `evaluate` calls once the r
 from __future__ import annotations
 
 import csv
+import logging
 import os
 import re
 from dataclasses import dataclass
@@ -17,6 +18,8 @@ from omegaconf import DictConfig, OmegaConf
 
 from diffusion_framework.common.logging import DEFAULT_PROJECT, MODES, RunLogger, read_run_info, run_tags
 from diffusion_framework.common.manifest import manifest_path
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -102,6 +105,8 @@ def share_evaluation(logging_cfg: DictConfig | Mapping, eval_dir: str, run_dir: 
             artifact.add_file(os.path.realpath(os.path.join(eval_dir, "best.safetensors")), name="best.safetensors")
             artifact.add_file(manifest_path(run_dir), name="manifest.json")
             run.log_artifact(artifact)
+        log.info("wandb: evaluation run %s (%s) in group %s%s", run.name, cfg.mode, training.get("group"),
+                 f"; upload it with: wandb sync {os.path.dirname(run.dir)}" if cfg.mode == "offline" else "")
         return run.id
     finally:
         logger.finish()
