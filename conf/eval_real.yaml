@@ -3,6 +3,7 @@
 #   python eval_real.py run_dir=<run> 'checkpoints=[<run>/checkpoints/epoch=0300.ckpt]' n_trials=10
 #   python eval_real.py env=real ballot=terminal run_dir=<run> 'evaluators=[ann,bob,cy,dee]'
 #   python eval_real.py env=sim run_dir=<run> heldout_trials=5 case_seed=1   # + held-out trials, other layouts
+#   python eval_real.py env=sim run_dir=<run> logging.mode=online logging.max_videos=8   # shared on wandb (default: offline)
 #   python eval_real.py env=sim run_dir=<run> rollout.inference_s=measured env.latency.robot_action_s=0.1 \
 #     'env.cameras.latency_s={camera_0:0.1,camera_1:0.1}'      # as on hardware: latencies charged to the sim
 # Re-running the same command resumes after the last complete trial (held-out ones too).
