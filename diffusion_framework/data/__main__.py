@@ -1,5 +1,6 @@
-"""`python -m diffusion_framework.data inspect data/x.zarr [--json]`: what is in a buffer;
-`import-dp`, `export-dp`, `import-lerobot`, `export-lerobot`: other formats in and out (see each one's --help)."""
+"""`python -m diffusion_framework.data inspect data/x.zarr [--json]`: what is in a buffer; `view`, `video`:
+an episode in rerun or as an mp4; `import-dp`, `export-dp`, `import-lerobot`, `export-lerobot`: other
+formats in and out (see each one's --help)."""
 from __future__ import annotations
 
 import argparse
@@ -13,7 +14,10 @@ from typing import Any
 
 import numpy as np
 
+from diffusion_framework.data import video, view
+from diffusion_framework.data.episodes import EpisodeViewError
 from diffusion_framework.data.interop.cli import add_interop_commands
+from diffusion_framework.data.interop.errors import InteropError
 from diffusion_framework.data.replay_buffer import ReplayBuffer, ReplayBufferError
 
 
@@ -120,10 +124,16 @@ def main(argv: list[str] | None = None) -> int:
     inspect.add_argument("path", type=Path)
     inspect.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     inspect.add_argument("--validate", action="store_true", help="also run the full consistency check")
+    view.add_command(sub)
+    video.add_command(sub)
     add_interop_commands(sub)
     args = parser.parse_args(argv)
-    if hasattr(args, "run"):
-        return args.run(args)
+    if "run" in args:  # a command of its own module; bad input is one line on stderr and exit status 2
+        try:
+            return args.run(args)
+        except (ReplayBufferError, EpisodeViewError, InteropError, IndexError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
     try:
         rb = ReplayBuffer.open(args.path, mode="r")
         summary = buffer_summary(rb)

@@ -2,16 +2,13 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 from diffusion_framework.data.codecs import IMAGE_COMPRESSORS
 from diffusion_framework.data.interop import dp_zarr, lerobot_export, lerobot_import
-from diffusion_framework.data.interop.errors import InteropError
 from diffusion_framework.data.interop.importing import DEFAULT_FPS, META_DEFAULTS, parse_meta_args
 from diffusion_framework.data.interop.keymap import parse_map_args
 from diffusion_framework.data.interop.video import DEFAULT_CRF, PIX_FMTS
-from diffusion_framework.data.replay_buffer import ReplayBufferError
 
 MAP_HELP = ("TARGET=SOURCE[+SOURCE...]: build our key TARGET from source keys, concatenated on the last axis; "
             "a SOURCE may be sliced: KEY[start:stop]. Replaces TARGET's defaults; TARGET= drops it. Repeatable.")
@@ -21,13 +18,9 @@ FORCE_HELP = "replace OUT if it exists (only once the new output is complete)"
 
 
 def _run(action) -> int:
-    """Run one conversion; bad input is one line on stderr and exit status 2."""
-    try:
-        for line in action():
-            print(line)
-    except (InteropError, ReplayBufferError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    """Run one conversion, printing what it reports (bad input: the CLI's one error line, exit 2)."""
+    for line in action():
+        print(line)
     return 0
 
 
