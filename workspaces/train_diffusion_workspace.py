@@ -18,6 +18,7 @@ from torch.utils.data import DataLoader
 from tqdm.auto import tqdm
 
 from diffusion_framework.common.checkpoint import copy_checkpoint, load_checkpoint
+from diffusion_framework.common.distributed import Distributed, GlobalBatchSampler
 from diffusion_framework.common.logging import RunLogger
 from diffusion_framework.common.manifest import (RunManifest, architecture_label, manifest_path, policy_file_path,
                                                  read_manifest, write_manifest)
@@ -26,15 +27,40 @@ from diffusion_framework.data.dataset import EpisodeDataset
 from diffusion_framework.model.ema import EMA
 from diffusion_framework.policy.diffusion_policy import DiffusionPolicy
 from diffusion_framework.policy.loading import write_policy_file
-from workspaces.base_workspace import BaseWorkspace, seed_everything, task_names_from_overrides
+from workspaces.base_workspace import (BaseWorkspace, get_rng_state, seed_everything, set_rng_state,
+                                       task_names_from_overrides)
 
 log = logging.getLogger(__name__)
 
 
-def resolve_device(name: str) -> torch.device:
+def resolve_device(name: str, local_rank: int = 0) -> torch.device:
+    """training.device; `auto` is this process's GPU (cuda:LOCAL_RANK under torchrun) if there is one."""
     if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+        return torch.device(f"cuda:{local_rank}" if torch.cuda.is_available() else "cpu")
     return torch.device(name)
+
+
+class PolicyLoss(torch.nn.Module):
+    """The policy's training loss as a module's forward, which is what DistributedDataParallel wraps."""
+
+    def __init__(self, policy: DiffusionPolicy):
+        super().__init__()
+        self.policy = policy
+
+    def forward(self, batch: dict) -> torch.Tensor:
+        return self.policy.compute_loss(batch)
+
+
+class SilentLogger:
+    """The run logger of ranks other than 0: rank 0 alone logs."""
+
+    run_id = None
+
+    def log(self, metrics: dict, step: int) -> None:
+        pass
+
+    def finish(self) -> None:
+        pass
 
 
 def to_device(batch: Any, device: torch.device) -> Any:
@@ -87,15 +113,28 @@ def check_budget(cfg: DictConfig) -> None:
 
 
 class TrainDiffusionWorkspace(BaseWorkspace):
-    """`run()` trains `cfg.policy` on the task's replay buffer(s) and writes checkpoints."""
+    """`run()` trains `cfg.policy` on the task's replay buffer(s) and writes checkpoints.
+
+    Under torchrun it is one of several processes (`self.dist`): each computes the loss on its share
+    of every global batch (`dataloader.batch_size` is the global batch, so the learning rate needs no
+    scaling), DistributedDataParallel averages the gradients, and rank 0 alone fits the normaliser
+    (then broadcast), keeps the EMA, validates, logs and writes the run's files.
+    """
 
     def __init__(self, cfg: DictConfig, output_dir: str | None = None,
                  choices: dict[str, str | None] | None = None):
         check_budget(cfg)
         super().__init__(cfg, output_dir, choices)
+        self.dist = Distributed.from_env()
+        if self.dist.enabled:
+            self._output_dir = self.dist.broadcast(self.output_dir)  # rank 0's (a timestamped dir differs)
         seed_everything(cfg.seed)
-        self.device = resolve_device(cfg.training.device)
+        self.device = resolve_device(cfg.training.device, self.dist.local_rank)
         self.model: DiffusionPolicy = hydra.utils.instantiate(cfg.policy).to(self.device)
+        self.loss = PolicyLoss(self.model)  # wrapped by DistributedDataParallel in setup()
+        if self.dist.rank:
+            seed_everything(cfg.seed + 1_000_003 * self.dist.rank)  # other diffusion noise on every rank
+        self.rank_rng_states: list[dict] | None = None
         self.ema = EMA(self.model, **cfg.ema) if cfg.training.use_ema else None
         self.recipe = hydra.utils.instantiate(cfg.optimizer)
         self.optimizer = self.recipe.build(self.model)
@@ -120,6 +159,9 @@ class TrainDiffusionWorkspace(BaseWorkspace):
         state = super().extra_state()
         state["ema_step"] = self.ema.optimization_step if self.ema is not None else None
         state["loader_generator"] = self.loader_generator.get_state()
+
+        if self.rank_rng_states is not None:
+            state["rng_per_rank"] = self.rank_rng_states
         return state
 
     def load_extra_state(self, payload: dict[str, Any]) -> None:
@@ -127,6 +169,17 @@ class TrainDiffusionWorkspace(BaseWorkspace):
         if self.ema is not None:
             self.ema.optimization_step = int(payload["ema_step"])
         self.loader_generator.set_state(payload["loader_generator"])
+
+    def load_checkpoint(self, path: str) -> dict[str, Any]:
+        """Restore the run; each rank takes up its own random streams where the checkpoint has them."""
+        payload = super().load_checkpoint(path)
+        per_rank = payload.get("rng_per_rank") or [payload["rng"]]
+        if len(per_rank) == self.dist.world_size:
+            set_rng_state(per_rank[self.dist.rank])
+        else:
+            log.warning("%s was written by %d training processes and is resumed by %d: the run goes on, but not "
+                        "bit for bit as it would have", path, len(per_rank), self.dist.world_size)
+        return payload
 
     # --- setup ----------------------------------------------------------------------------
     def _datasets(self) -> tuple[EpisodeDataset, EpisodeDataset]:
@@ -158,11 +211,12 @@ class TrainDiffusionWorkspace(BaseWorkspace):
     def _loaders(self, train_set: EpisodeDataset, val_set: EpisodeDataset) -> tuple[DataLoader, DataLoader | None]:
         cfg = self.cfg
         pin = bool(cfg.dataloader.pin_memory) and self.device.type == "cuda"
-        train = DataLoader(train_set, batch_size=cfg.dataloader.batch_size, shuffle=True,
-                           num_workers=cfg.dataloader.num_workers, pin_memory=pin,
-                           generator=self.loader_generator, drop_last=len(train_set) > cfg.dataloader.batch_size)
+        batches = GlobalBatchSampler(len(train_set), cfg.dataloader.batch_size, self.loader_generator, self.dist,
+                                     drop_last=len(train_set) > cfg.dataloader.batch_size)
+        train = DataLoader(train_set, batch_sampler=batches, num_workers=cfg.dataloader.num_workers,
+                           pin_memory=pin, generator=self.loader_generator)
         val = None
-        if len(val_set) > 0:
+        if len(val_set) > 0 and self.dist.is_main:
             val = DataLoader(val_set, batch_size=cfg.val_dataloader.batch_size, shuffle=False,
                              num_workers=cfg.val_dataloader.num_workers, pin_memory=pin)
         return train, val
@@ -184,7 +238,7 @@ class TrainDiffusionWorkspace(BaseWorkspace):
     def train_step(self, batch: dict) -> float:
         """One gradient step; its parts are labelled for torch.profiler (bench/train_step.py --profile)."""
         with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.amp):
-            loss = self.model.compute_loss(to_device(batch, self.device))
+            loss = self.loss(to_device(batch, self.device))
         with record_function("backward"):
             loss.backward()
         if self.cfg.training.grad_clip_norm:
@@ -195,11 +249,11 @@ class TrainDiffusionWorkspace(BaseWorkspace):
             self.optimizer.zero_grad(set_to_none=True)
             if self.lr_scheduler is not None:  # None only outside run() (benchmarks)
                 self.lr_scheduler.step()
-        if self.ema is not None:
+        if self.ema is not None and self.dist.is_main:
             with record_function("ema"):
                 self.ema.step(self.model)
         self.global_step += 1
-        return loss.item()
+        return self.dist.mean(loss).item()  # the global batch's loss
 
     @torch.no_grad()
     def validate(self, loader: DataLoader) -> dict[str, float]:
@@ -229,7 +283,13 @@ class TrainDiffusionWorkspace(BaseWorkspace):
             num_training_steps=self.total_steps,
         )
         self._register_state()
-        self._record_manifest(resumed=self._restore_or_start())
+        resumed = self._restore_or_start()
+        if self.dist.is_main:
+            self._record_manifest(resumed)
+        if self.dist.enabled:
+            cuda = self.device.type == "cuda"
+            self.loss = torch.nn.parallel.DistributedDataParallel(
+                self.loss, device_ids=[self.device.index] if cuda else None)
 
     def _restore_or_start(self) -> bool:
         """Resume from latest.ckpt (-> True), else start fresh, from training.init_from if set (-> False)."""
@@ -246,7 +306,11 @@ class TrainDiffusionWorkspace(BaseWorkspace):
             log.warning("training.resume=true but %s does not exist; starting fresh", latest)
         if cfg.training.init_from:
             self._init_from(cfg.training.init_from)
-        self._fit_normalizer(self.train_set)
+        if self.dist.is_main:
+            self._fit_normalizer(self.train_set)
+        if self.dist.enabled:  # fitted once, on rank 0
+            self.model.normalizer.load_state_dict(self.dist.broadcast(self.model.normalizer.state_dict()))
+            self.model.to(self.device)
         if self.ema is not None:
             self.ema.model.normalizer.load_state_dict(self.model.normalizer.state_dict())
             self.ema.model.to(self.device)
@@ -283,6 +347,14 @@ class TrainDiffusionWorkspace(BaseWorkspace):
             return
         write_manifest(self.output_dir, RunManifest(**manifest))
 
+    def checkpoint(self, paths: str | list[str]) -> None:
+        """save_checkpoint on rank 0 with every rank's random streams in it (all ranks call this)."""
+        if self.dist.enabled:
+            self.rank_rng_states = self.dist.all_gather(get_rng_state())
+        if self.dist.is_main:
+            self.save_checkpoint(paths)
+        self.dist.barrier()
+
     def save_checkpoint(self, paths: str | list[str]) -> None:
         """The full run state and, written first so that no checkpoint lacks one, its policy file
         (config + eval weights) beside each path."""
@@ -311,7 +383,8 @@ class TrainDiffusionWorkspace(BaseWorkspace):
         self.setup()
         name = cfg.logging.name or run_name(self.output_dir)
         logger = RunLogger(self.output_dir, mode=cfg.logging.mode, project=cfg.logging.project, name=name,
-                           config=self.resolved_config(), run_id=self.wandb_run_id)
+                           config=self.resolved_config(), run_id=self.wandb_run_id) if self.dist.is_main \
+            else SilentLogger()
         self.wandb_run_id = logger.run_id
         last_epoch = min(self.num_epochs, cfg.training.stop_after_epoch or math.inf)
         try:
@@ -327,14 +400,15 @@ class TrainDiffusionWorkspace(BaseWorkspace):
         self.model.train()
         losses = []
         snapshots = {int(s) for s in cfg.training.checkpoint_steps or ()}
-        bar = tqdm(self.train_loader, desc=f"epoch {epoch + 1}/{self.num_epochs}", leave=False)
+        bar = tqdm(self.train_loader, desc=f"epoch {epoch + 1}/{self.num_epochs}", leave=False,
+                   disable=not self.dist.is_main)
         for batch in bar:
             loss = self.train_step(batch)
             losses.append(loss)
             logger.log({"train_loss": loss, "lr": self.lr_scheduler.get_last_lr()[0]}, step=self.global_step)
             bar.set_postfix(loss=f"{loss:.4f}")
             if self.global_step in snapshots:
-                self.save_checkpoint(self.checkpoint_path(f"step{self.global_step}"))
+                self.checkpoint(self.checkpoint_path(f"step{self.global_step}"))
             if self.global_step >= self.total_steps:
                 break
         self.epoch = epoch + 1
@@ -342,8 +416,9 @@ class TrainDiffusionWorkspace(BaseWorkspace):
         if self.val_loader is not None and self.epoch % cfg.training.val_every == 0:
             metrics.update(self.validate(self.val_loader))
         logger.log(metrics, step=self.global_step)
-        log.info("epoch %d: %s", self.epoch, {k: round(v, 5) for k, v in metrics.items()})
+        if self.dist.is_main:
+            log.info("epoch %d: %s", self.epoch, {k: round(v, 5) for k, v in metrics.items()})
         paths = [self.checkpoint_path("latest")]
         if self.epoch % cfg.training.checkpoint_every == 0 or self.epoch == self.num_epochs:
             paths.insert(0, self.checkpoint_path(str(self.epoch)))
-        self.save_checkpoint(paths)
+        self.checkpoint(paths)
