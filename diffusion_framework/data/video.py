@@ -14,7 +14,7 @@ from typing import Iterator
 import numpy as np
 
 from diffusion_framework.data.episodes import Episode, EpisodeViewError, cameras_of, frame_rate, read_episode, success_label
-from diffusion_framework.eval.recording import Mp4Writer
+from diffusion_framework.common.mp4 import Mp4Writer
 
 CAPTION_HEIGHT = 28
 MIN_HEIGHT = 256

@@ -3,88 +3,14 @@ from __future__ import annotations
 
 import json
 import os
-from fractions import Fraction
 from typing import Any, Mapping
 
 import numpy as np
 
+from diffusion_framework.common.mp4 import Mp4Writer
 from diffusion_framework.data.contract import ACTION_DIM
 from diffusion_framework.env.action_queue import COUNT_KEYS
 from diffusion_framework.env.recorder import Tick, TickSink
-
-
-def _pyav_h264_available() -> bool:
-    try:
-        import av
-    except ImportError:
-        return False
-    return "libx264" in av.codecs_available
-
-
-class Mp4Writer:
-    """RGB uint8 frames (H, W, 3) streamed into an mp4 as they come: H.264 with PyAV, else MPEG-4 part 2
-    with OpenCV. The file appears at `path` only when `close` finishes it; `abort` leaves nothing."""
-
-    def __init__(self, path: str, fps: float):
-        self.path, self.fps = path, float(fps)
-        self.tmp = path + ".part.mp4"
-        self.codec = "h264" if _pyav_h264_available() else "mp4v"
-        self._out = None  # opened on the first frame, whose size it takes
-        self.n_frames = 0
-
-    def _open(self, h: int, w: int):
-        if self.codec == "h264":
-            import av
-
-            container = av.open(self.tmp, "w")
-            stream = container.add_stream("libx264", rate=Fraction(self.fps).limit_denominator(1000))
-            stream.width, stream.height, stream.pix_fmt = w + w % 2, h + h % 2, "yuv420p"  # yuv420p: even sides
-            stream.options = {"crf": "20", "preset": "veryfast"}
-            return container, stream
-        import cv2
-
-        writer = cv2.VideoWriter(self.tmp, cv2.VideoWriter_fourcc(*"mp4v"), self.fps, (w, h))
-        if not writer.isOpened():
-            raise OSError(f"Mp4Writer({self.path}): OpenCV could not open an mp4v writer")
-        return writer, None
-
-    def append(self, rgb: np.ndarray) -> None:
-        h, w = rgb.shape[:2]
-        if self._out is None:
-            self._out = self._open(h, w)
-        out, stream = self._out
-        if stream is None:
-            import cv2
-
-            out.write(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-        else:
-            import av
-
-            rgb = np.pad(rgb, ((0, h % 2), (0, w % 2), (0, 0)), mode="edge") if h % 2 or w % 2 else rgb
-            out.mux(stream.encode(av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24")))
-        self.n_frames += 1
-
-    def _release(self) -> None:
-        out, stream = self._out
-        if stream is None:
-            out.release()
-        else:
-            out.mux(stream.encode(None))
-            out.close()
-
-    def close(self) -> str:
-        """Finish the file; returns the codec used."""
-        if self._out is None:
-            raise ValueError(f"Mp4Writer({self.path}): no frames to write")
-        self._release()
-        os.replace(self.tmp, self.path)
-        return self.codec
-
-    def abort(self) -> None:
-        if self._out is not None:
-            self._release()
-        if os.path.exists(self.tmp):
-            os.remove(self.tmp)
 
 
 class CameraVideos(TickSink):

@@ -14,7 +14,7 @@ from diffusion_framework.data.interop.lerobot import (ABSOLUTE_TIMESTAMP, ACTION
                                                       EPISODES_PATH, EXTRA_META, IMAGES, INFO_PATH, META_COLUMNS, STATE,
                                                       STATE_NAMES, STATS_PATH, TASKS_PATH, VIDEO_PATH, pyarrow_module)
 from diffusion_framework.data.interop.staging import staged_output
-from diffusion_framework.data.interop.video import DEFAULT_CRF, PIX_FMTS, VIDEO_CODEC_NAME, VideoWriter, check_frame_size
+from diffusion_framework.data.interop.video import DEFAULT_CRF, PIX_FMTS, VIDEO_CODEC_NAME, check_frame_size, video_writer
 from diffusion_framework.data.replay_buffer import ReplayBuffer, is_image_key
 
 
@@ -159,8 +159,8 @@ def export_lerobot(buffer: str | os.PathLike, out: str | os.PathLike, *, crf: in
         data_path = tmp / DATA_PATH.format(chunk_index=0, file_index=0)
         data_path.parent.mkdir(parents=True)
         writer = pa.parquet.ParquetWriter(data_path, data_schema)
-        videos = {c: VideoWriter(tmp / VIDEO_PATH.format(video_key=IMAGES + c, chunk_index=0, file_index=0),
-                                 fps, h, w, crf, pix_fmt) for c, (h, w) in cameras.items()}
+        videos = {c: video_writer(tmp / VIDEO_PATH.format(video_key=IMAGES + c, chunk_index=0, file_index=0),
+                                  fps, crf, pix_fmt) for c in cameras}
         try:
             for i, meta in enumerate(metas):
                 ep, rows = rb.get_episode(i, keys=[*lowdim, *cameras]), rb.episode_slice(i)
@@ -173,9 +173,10 @@ def export_lerobot(buffer: str | os.PathLike, out: str | os.PathLike, *, crf: in
                 spans = {}
                 for camera, video in videos.items():
                     stats[IMAGES + camera].add(ep[camera] / 255.0, axes=(0, 1, 2))   # per channel, in [0, 1]
-                    start = video.frames / fps
-                    video.write(ep[camera])
-                    spans[IMAGES + camera] = (start, video.frames / fps)
+                    start = video.n_frames / fps
+                    for image in ep[camera]:
+                        video.append(image)
+                    spans[IMAGES + camera] = (start, video.n_frames / fps)
                 episode_rows.append(_episode_row(i, meta, rows, spans))
         finally:
             writer.close()

@@ -1,13 +1,13 @@
-"""RGB frames to and from mp4 files with PyAV: one encoder per file, frames decoded in order."""
+"""LeRobot's video files: written with the evaluation's Mp4Writer in LeRobot's settings, decoded in order."""
 from __future__ import annotations
 
-from fractions import Fraction
 from pathlib import Path
 
 import av
 import numpy as np
 
 from diffusion_framework.data.interop.errors import InteropError
+from diffusion_framework.common.mp4 import Mp4Writer
 
 VIDEO_CODEC = "libx264"       # H.264: decodable everywhere (LeRobot's own readers, browsers)
 VIDEO_CODEC_NAME = "h264"     # as info.json's video.codec names it
@@ -15,10 +15,6 @@ VIDEO_CODEC_NAME = "h264"     # as info.json's video.codec names it
 # ~5 with yuv420p); yuv420p is what browsers play (LeRobot's online visualiser) and needs even sizes.
 PIX_FMTS = ("yuv444p", "yuv420p")
 DEFAULT_CRF = 10              # x264 constant quality: 0 best, 23 x264's default, 51 worst
-
-
-def frame_rate(fps: float) -> Fraction:
-    return Fraction(fps).limit_denominator(1001)
 
 
 def check_frame_size(pix_fmt: str, height: int, width: int, what: str) -> None:
@@ -29,32 +25,11 @@ def check_frame_size(pix_fmt: str, height: int, width: int, what: str) -> None:
         raise InteropError(f"{what}: frames are {height}x{width}; yuv420p video needs even height and width (use yuv444p)")
 
 
-class VideoWriter:
-    """Frames appended episode after episode to one mp4; frame i has pts i (time i / fps)."""
-
-    def __init__(self, path: Path, fps: float, height: int, width: int, crf: int = DEFAULT_CRF,
-                 pix_fmt: str = PIX_FMTS[0]) -> None:
-        check_frame_size(pix_fmt, height, width, str(path))
-        path.parent.mkdir(parents=True, exist_ok=True)
-        self.path = path
-        self.frames = 0
-        self._container = av.open(str(path), mode="w")
-        rate = frame_rate(fps)
-        self._stream = self._container.add_stream(VIDEO_CODEC, rate=rate)
-        self._stream.width, self._stream.height, self._stream.pix_fmt = width, height, pix_fmt
-        self._stream.time_base = 1 / rate
-        self._stream.options = {"crf": str(crf), "g": "2"}   # a key frame every 2 frames: fast seeking, as LeRobot does
-
-    def write(self, frames: np.ndarray) -> None:
-        for image in frames:
-            frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(image), format="rgb24")
-            frame.pts = self.frames
-            self._container.mux(self._stream.encode(frame))
-            self.frames += 1
-
-    def close(self) -> None:
-        self._container.mux(self._stream.encode())
-        self._container.close()
+def video_writer(path: Path, fps: float, crf: int = DEFAULT_CRF, pix_fmt: str = PIX_FMTS[0]) -> Mp4Writer:
+    """The mp4 writer of a LeRobot video file: H.264 only, a key frame every 2 frames (fast seeking, as
+    LeRobot writes them); frames are appended episode after episode."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return Mp4Writer(str(path), fps, crf=crf, pix_fmt=pix_fmt, keyframe_every=2, h264_only=True)
 
 
 class VideoReader:
