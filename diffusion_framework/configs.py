@@ -22,7 +22,7 @@ from diffusion_framework.env.teleop.keyboard import KeyboardTeleopConfig
 from diffusion_framework.env.teleop.quest import QuestTeleopConfig
 from diffusion_framework.env.teleop.scripted import ScriptedTeleopConfig
 from diffusion_framework.env.teleop.spacemouse import SpaceMouseTeleopConfig
-from diffusion_framework.eval.ballot import SimBallotConfig, TerminalBallotConfig
+from diffusion_framework.eval.ballot import SimBallotConfig, TerminalBallotConfig, WebBallotConfig
 from diffusion_framework.experiments.camera_placement import CameraPlacement
 from diffusion_framework.experiments.demo_scaling import DemoScaling
 from diffusion_framework.experiments.multitask_finetune import MultitaskFinetune
@@ -40,7 +40,7 @@ SCHEMAS = {
     "camera": {"sim": SimCameraRig, "opencv": OpenCVCameraRig, "realsense": RealSenseCameraRig},
     "teleop": {"scripted": ScriptedTeleopConfig, "keyboard": KeyboardTeleopConfig,
                "spacemouse": SpaceMouseTeleopConfig, "quest": QuestTeleopConfig},
-    "ballot": {"sim": SimBallotConfig, "terminal": TerminalBallotConfig},
+    "ballot": {"sim": SimBallotConfig, "terminal": TerminalBallotConfig, "web": WebBallotConfig},
     "optimizer": {"adamw": AdamWRecipeConfig},
     "eval": {"policy": EvalPolicyConfig, "rollout": RolloutConfig},
     "study": {"table1": Table1, "demo_scaling": DemoScaling, "multitask_finetune": MultitaskFinetune,

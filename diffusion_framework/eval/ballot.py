@@ -6,20 +6,23 @@
   success predicate and err with their own probability. Every vote comes from a random
   stream seeded by (ballot seed, evaluator, trial), so a resumed evaluation casts exactly
   the votes an uninterrupted one would.
+- ``WebBallot`` (``web_ballot.py``; hardware or sim): every evaluator votes on their own phone, on a
+  page served from this machine; it is a ``PanelBallot``, collecting the whole panel's votes itself.
 """
 from __future__ import annotations
 
 import getpass
 import hashlib
 import sys
+from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import Any, Callable, Mapping, Protocol, Sequence
+from typing import Any, Callable, Iterator, Mapping, Protocol, Sequence, runtime_checkable
 
 from hydra.utils import instantiate
 
 import numpy as np
 
-from diffusion_framework.eval.votes import TrialKey
+from diffusion_framework.eval.votes import TrialKey, VoteStore
 
 
 @dataclass(frozen=True)
@@ -35,6 +38,34 @@ class Ballot(Protocol):
     name: str  # shown in the report: sim, terminal
 
     def vote(self, evaluator: str, trial: TrialForVote) -> bool: ...
+
+
+@runtime_checkable
+class PanelBallot(Protocol):
+    """A ballot that gathers the whole panel's votes on a trial itself, writing each into the store as it
+    arrives (ballot=web: the evaluators vote at once, each on their own phone, not in turn)."""
+
+    name: str
+
+    def open(self, store: VoteStore) -> None: ...  # ready to collect into `store` (web: the server starts)
+
+    def collect(self, trial: TrialForVote, attempt: int, store: VoteStore) -> None: ...  # returns once closed
+
+    def close(self) -> None: ...
+
+
+@contextmanager
+def ballot_session(ballot: Ballot | PanelBallot, store: VoteStore) -> Iterator[Ballot | PanelBallot]:
+    """`ballot`, ready for an evaluation into `store`: a PanelBallot is opened before the first trial
+    (web: the evaluators get their links while the robot runs) and closed after the last."""
+    if not isinstance(ballot, PanelBallot):
+        yield ballot
+        return
+    ballot.open(store)
+    try:
+        yield ballot
+    finally:
+        ballot.close()
 
 
 def stable_int(*parts: object) -> int:
@@ -127,7 +158,21 @@ class TerminalBallotConfig:
     clear_screen: bool = True
 
 
-def make_ballot(cfg, evaluators: Sequence[str]) -> Ballot:
+@dataclass
+class WebBallotConfig:
+    """ballot=web: a page per evaluator served on `host`:`port` (0: any free port; host 0.0.0.0 to reach
+    it from phones on the network, whose links then name `link_host`, by default this machine's address).
+    The page polls the server every `poll_interval_s`; in the sim `show_video` shows the trial's video."""
+
+    _target_: str = "diffusion_framework.eval.web_ballot.WebBallot"
+    host: str = "127.0.0.1"
+    port: int = 8765
+    link_host: str | None = None
+    poll_interval_s: float = 1.0
+    show_video: bool = True
+
+
+def make_ballot(cfg, evaluators: Sequence[str]) -> Ballot | PanelBallot:
     """The ballot `cfg._target_` names (conf/ballot/*.yaml) for this panel of evaluators."""
     if "_target_" not in cfg:
         raise ValueError(f"ballot config: no _target_ (compose it from conf/ballot/, e.g. ballot=sim); got {dict(cfg)}")

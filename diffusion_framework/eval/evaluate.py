@@ -15,7 +15,7 @@ from typing import Any, Callable, Mapping
 from omegaconf import DictConfig, OmegaConf
 
 from diffusion_framework.common.manifest import RunManifest, policy_file_path, read_manifest, run_dir_of
-from diffusion_framework.eval.ballot import make_ballot
+from diffusion_framework.eval.ballot import ballot_session, make_ballot
 from diffusion_framework.eval.report import EvalInfo, choose_best, heldout_markdown, markdown_table, write_report
 from diffusion_framework.eval.rollout import RolloutConfig, StopKey, run_rollout
 from diffusion_framework.eval.sweep import (CheckpointInfo, RolloutResult, TrialSpec, find_checkpoints, planned_seeds,
@@ -216,7 +216,8 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
         ballot = make_ballot(_plain(cfg.ballot), evaluators)
         log.info("evaluating %d checkpoints x %d cases x %d trials into %s",
                  len(checkpoints), len(cases), cfg.n_trials, eval_dir)
-        with VoteStore(os.path.join(eval_dir, FILENAME), evaluators, protocol) as store:
+        with VoteStore(os.path.join(eval_dir, FILENAME), evaluators, protocol) as store, \
+                ballot_session(ballot, store):
             sweep = {"store": store, "ballot": ballot, "run_trial": runner, "eval_dir": eval_dir,
                      "progress": bool(cfg.progress)}
             table = run_sweep(checkpoints, cases, int(cfg.n_trials), seed=int(cfg.seed), **sweep)

@@ -17,7 +17,7 @@ from typing import Any, Collection, Iterable, Protocol, Sequence
 
 from tqdm.auto import tqdm
 
-from diffusion_framework.eval.ballot import Ballot, TrialForVote, stable_int
+from diffusion_framework.eval.ballot import Ballot, PanelBallot, TrialForVote, stable_int
 from diffusion_framework.eval.votes import TrialKey, VoteStore
 from diffusion_framework.eval.vpr import VPRTable, vpr_table
 
@@ -138,9 +138,15 @@ def planned_seeds(checkpoints: Sequence[CheckpointInfo], cases: Iterable[int], n
 
 
 def run_sweep(checkpoints: Sequence[CheckpointInfo], cases: Iterable[int], n_trials: int, *,
-              store: VoteStore, ballot: Ballot, run_trial: TrialRunner, eval_dir: str, seed: int = 0,
+              store: VoteStore, ballot: Ballot | PanelBallot, run_trial: TrialRunner, eval_dir: str, seed: int = 0,
               progress: bool = True) -> VPRTable:
-    """Run every trial that is not complete yet; each vote is committed as it is cast."""
+    """Run every trial that is not complete yet; each vote is committed as it is cast.
+
+    A ``Ballot`` is asked for each evaluator's vote in turn and the sweep stores it. A ``PanelBallot``
+    (ballot=web) collects the whole panel's votes on a trial into the store itself, and returns when
+    the trial is closed; with one, a trial whose rollout was recorded resumes with the votes cast on
+    it so far instead of running again.
+    """
     seeds = planned_seeds(checkpoints, cases, n_trials, seed)
     keys = list(seeds)
     by_name = {c.name: c for c in checkpoints}
@@ -148,17 +154,26 @@ def run_sweep(checkpoints: Sequence[CheckpointInfo], cases: Iterable[int], n_tri
     pending = [k for k in keys if k not in done]
     bar = tqdm(total=len(keys), initial=len(keys) - len(pending), desc="eval trials", unit="trial",
                disable=not progress, dynamic_ncols=True)
+    collect = ballot.collect if isinstance(ballot, PanelBallot) else None
     try:
         for key in pending:
             bar.set_postfix_str(str(key))
             s = seeds[key]
-            attempt = store.begin_trial(key, s)
-            spec = TrialSpec(key, by_name[key.checkpoint], s, attempt, trial_dir(eval_dir, key, attempt))
-            result = run_trial(spec)
-            store.record_rollout(key, attempt, result.success, result.summary)
-            for_vote = TrialForVote(key, result.success, spec.record_dir)
-            for evaluator in store.evaluators:
-                store.cast_vote(key, attempt, evaluator, ballot.vote(evaluator, for_vote))
+            attempt = store.open_attempt(key, s) if collect else None
+            if attempt is None:
+                attempt = store.begin_trial(key, s)
+                spec = TrialSpec(key, by_name[key.checkpoint], s, attempt, trial_dir(eval_dir, key, attempt))
+                result = run_trial(spec)
+                store.record_rollout(key, attempt, result.success, result.summary)
+                success = result.success
+            else:  # a panel ballot resumes the trial its votes were being collected on
+                success = store.rollout(key)["success"]
+            for_vote = TrialForVote(key, success, trial_dir(eval_dir, key, attempt))
+            if collect:
+                collect(for_vote, attempt, store)
+            else:
+                for evaluator in store.evaluators:
+                    store.cast_vote(key, attempt, evaluator, ballot.vote(evaluator, for_vote))
             bar.update(1)
     finally:
         bar.close()
@@ -167,7 +182,7 @@ def run_sweep(checkpoints: Sequence[CheckpointInfo], cases: Iterable[int], n_tri
 
 
 def run_heldout(chosen: CheckpointInfo, cases: Iterable[int], n_trials: int, *, sweep_seeds: Collection[int],
-                store: VoteStore, ballot: Ballot, run_trial: TrialRunner, eval_dir: str, seed: int = 0,
+                store: VoteStore, ballot: Ballot | PanelBallot, run_trial: TrialRunner, eval_dir: str, seed: int = 0,
                 progress: bool = True) -> VPRTable:
     """Evaluate the checkpoint the sweep chose again: ``n_trials`` new trials per case, resumable.
 
