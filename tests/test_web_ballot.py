@@ -16,7 +16,7 @@ import pytest
 from playwright.sync_api import expect, sync_playwright
 
 from diffusion_framework.configs import compose_config
-from diffusion_framework.eval.ballot import SimBallot, TrialForVote, ballot_session, make_ballot
+from diffusion_framework.eval.ballot import SimBallot, TrialForVote, ballot_protocol, ballot_session, make_ballot
 from diffusion_framework.eval.sweep import CheckpointInfo, RolloutResult, plan, planned_seeds, run_sweep
 from diffusion_framework.eval.votes import TrialKey, VoteStore
 from diffusion_framework.eval.web_ballot import TOKENS_FILE, BallotClosedError, WebBallot
@@ -222,12 +222,14 @@ def _request(method, url, body=None, headers=None):
     return status, json.loads(raw) if kind == "application/json" else raw
 
 
-def _wait_for(condition, timeout_s=10.0):
-    """Poll `condition` until it holds (for the sweep's thread to open the next trial)."""
+def _wait_for(fetch, until, timeout_s=10.0):
+    """Poll `fetch()` until `until` holds for its value, and return that (for the sweep's thread to
+    open the next trial)."""
     deadline = time.monotonic() + timeout_s
-    while not condition():
-        assert time.monotonic() < deadline, "timed out waiting for the ballot"
+    while not until(value := fetch()):
+        assert time.monotonic() < deadline, f"timed out waiting for the ballot; last {value}"
         time.sleep(0.02)
+    return value
 
 
 def _n_stored(store):
@@ -242,13 +244,17 @@ def test_bad_requests_get_a_4xx_and_store_nothing(tmp_path):
         state = lambda e: _request("GET", f"{base}/api/state?token={tokens[e]}")[1]  # noqa: E731
         vote = lambda e, body: _request("POST", f"{base}/api/vote?token={tokens[e]}", body)  # noqa: E731
 
-        _wait_for(lambda: state("ann")["state"] == "open")
-        closed_ref = state("ann")["trial"]["ref"]
+
+        def next_open(previous=None):
+            """The ref of the next trial opened after `previous`."""
+            opened = _wait_for(lambda: state("ann"), lambda s: s["state"] == "open" and s["trial"]["ref"] != previous)
+            return opened["trial"]["ref"]
+
+        closed_ref = next_open()
         assert state("bob")["trial"]["ref"] == closed_ref and state("ann")["your_vote"] is None
         for evaluator in PANEL:
             assert vote(evaluator, {"trial": closed_ref, "vote": decision(evaluator, KEYS[0])})[0] == 200
-        _wait_for(lambda: state("ann").get("trial", {}).get("ref", closed_ref) != closed_ref)
-        open_ref = state("ann")["trial"]["ref"]
+        open_ref = next_open(closed_ref)
         before = _n_stored(store)
         assert before == (len(PANEL), 0)
         cases = [
@@ -282,11 +288,12 @@ def test_bad_requests_get_a_4xx_and_store_nothing(tmp_path):
         assert status == 200 and whole == b"not really an mp4 " * 10
         status, part = _request("GET", f"{base}/video/camera_0.mp4?token={tokens['ann']}", headers={"Range": "bytes=4-9"})
         assert status == 206 and part == whole[4:10]
+        ref = open_ref
         for key in KEYS[1:]:
-            ref = state("ann")["trial"]["ref"]
             for evaluator in PANEL:
                 assert vote(evaluator, {"trial": ref, "vote": decision(evaluator, key)})[0] == 200
-            _wait_for(lambda: state("ann").get("trial", {}).get("ref") != ref)
+            if key != KEYS[-1]:
+                ref = next_open(ref)
         sweep.result(timeout=30)
         assert state("ann") == {"evaluator": "ann", "poll_s": 0.1, "trial_closed": True, "state": "waiting"}
 
@@ -295,6 +302,10 @@ def test_links_persist_with_qr_codes_and_the_config_builds_the_ballot(tmp_path, 
     cfg = compose_config("eval_real", ["run_dir=x", "ballot=web", "ballot.port=0"])
     ballot = make_ballot(cfg.ballot, PANEL)
     assert isinstance(ballot, WebBallot) and ballot.name == "web" and (ballot.host, ballot.port) == ("127.0.0.1", 0)
+    assert ballot_protocol(cfg.ballot) == {"_target_": "diffusion_framework.eval.web_ballot.WebBallot",
+                                           "show_video": True}   # a resume may serve elsewhere
+    sim = compose_config("eval_real", ["run_dir=x"]).ballot
+    assert ballot_protocol(sim) == dict(sim)                      # older eval dirs' protocols are unchanged
     out = io.StringIO()
     with open_store(tmp_path) as store, ballot_session(web_ballot(out), store) as served:
         first = served.links
@@ -308,3 +319,17 @@ def test_links_persist_with_qr_codes_and_the_config_builds_the_ballot(tmp_path, 
     assert "QR codes of the links need segno: pip install -e .[web]" in out.getvalue() and "▄" not in out.getvalue()
     with pytest.raises(ValueError, match="port must be 0 .* got 70000"):
         WebBallot(PANEL, host="127.0.0.1", port=70000, link_host=None, poll_interval_s=1, show_video=True)
+
+
+def test_a_vote_file_from_before_vote_changes_opens_and_keeps_its_votes(tmp_path):
+    with open_store(tmp_path) as store:
+        attempt = store.begin_trial(KEYS[0], SEEDS[KEYS[0]])
+        store.record_rollout(KEYS[0], attempt, True, {})
+        store.cast_vote(KEYS[0], attempt, "ann", True)
+    with closing(sqlite3.connect(tmp_path / "votes.sqlite")) as db:
+        db.execute("DROP TABLE vote_changes")                     # as the files written before ballot=web
+    with open_store(tmp_path) as store:
+        assert store.votes_of(KEYS[0], attempt) == {"ann": True}
+        assert store.open_attempt(KEYS[0], SEEDS[KEYS[0]]) == attempt
+        store.change_vote(KEYS[0], attempt, "ann", False)
+        assert store.votes_of(KEYS[0], attempt) == {"ann": False} and vote_changes(store) == [("ann", 1, 0)]

@@ -172,6 +172,15 @@ class WebBallotConfig:
     show_video: bool = True
 
 
+SERVING_KEYS = ("host", "port", "link_host", "poll_interval_s")  # where the web ballot serves, not how people vote
+
+
+def ballot_protocol(cfg: Mapping[str, Any]) -> dict[str, Any]:
+    """The ballot's config as the vote store records it in the protocol: without `SERVING_KEYS`, so a
+    resumed evaluation may serve on another port or address (e.g. after a crash) without being refused."""
+    return {k: v for k, v in cfg.items() if k not in SERVING_KEYS}
+
+
 def make_ballot(cfg, evaluators: Sequence[str]) -> Ballot | PanelBallot:
     """The ballot `cfg._target_` names (conf/ballot/*.yaml) for this panel of evaluators."""
     if "_target_" not in cfg:

@@ -15,7 +15,7 @@ from typing import Any, Callable, Mapping
 from omegaconf import DictConfig, OmegaConf
 
 from diffusion_framework.common.manifest import RunManifest, policy_file_path, read_manifest, run_dir_of
-from diffusion_framework.eval.ballot import ballot_session, make_ballot
+from diffusion_framework.eval.ballot import ballot_protocol, ballot_session, make_ballot
 from diffusion_framework.eval.report import EvalInfo, choose_best, heldout_markdown, markdown_table, write_report
 from diffusion_framework.eval.rollout import RolloutConfig, StopKey, run_rollout
 from diffusion_framework.eval.sweep import (CheckpointInfo, RolloutResult, TrialSpec, find_checkpoints, planned_seeds,
@@ -206,7 +206,7 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
         if bad:
             raise ValueError(f"cases={cases}: {bad} not in 0..{task.n_cases - 1} (task {task.name})")
         rollout = rollout_config(cfg.rollout, task.time_limit_s, episodes_path, simulated=env.scene.simulated)
-        protocol = {"seed": int(cfg.seed), "ballot": _plain(cfg.ballot), "policy": _plain(pcfg),
+        protocol = {"seed": int(cfg.seed), "ballot": ballot_protocol(_plain(cfg.ballot)), "policy": _plain(pcfg),
                     "time_limit_s": rollout.time_limit_s, "latency_s": rollout.latency_s,
                     **optional_timing(rollout),
                     "env": _plain(cfg.env), **optional_protocol(heldout_trials, layouts, judges_own_data)}
