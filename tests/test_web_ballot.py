@@ -284,9 +284,10 @@ def test_bad_requests_get_a_4xx_and_store_nothing(tmp_path):
         assert _n_stored(store) == before
         # The video is served to a valid token, whole or by byte range.
         assert state("ann")["videos"] == ["camera_0.mp4"]
-        status, whole = _request("GET", f"{base}/video/camera_0.mp4?token={tokens['ann']}")
+        video = f"{base}/video/camera_0.mp4?token={tokens['ann']}"
+        status, whole = _request("GET", video)
         assert status == 200 and whole == b"not really an mp4 " * 10
-        status, part = _request("GET", f"{base}/video/camera_0.mp4?token={tokens['ann']}", headers={"Range": "bytes=4-9"})
+        status, part = _request("GET", video, headers={"Range": "bytes=4-9"})
         assert status == 206 and part == whole[4:10]
         ref = open_ref
         for key in KEYS[1:]:
