@@ -5,3 +5,4 @@ defaults:
   - _self_
 pretrain: []                     # the scale's budget: the same Basketball policy as table1_small's
 finetune: [training.max_steps=50]
+architecture: res18_unet         # the fastest on a CPU (table1_small trains its Basketball policy too)
