@@ -2,7 +2,7 @@
 #   python train.py -m hydra/launcher=slurm hydra.launcher.partition=gpu encoder=resnet18,fpn_resnet34 denoiser=unet,transformer
 #   python train.py -m hydra/launcher=slurm hydra.launcher.partition=gpu hydra.launcher.timeout_min=240 seed=0,1,2
 # Each job trains in <sweep dir>/<task>/<encoder>-<denoiser>/<job number>, with training.resume=true
-# (hydra_plugins.diffusion_framework_launchers.py): a job that times out or is preempted is requeued by
+# (hydra_plugins/diffusion_framework_launchers/_launchers.py): a job that times out or is preempted is requeued by
 # submitit and resumes its own run dir from checkpoints/latest.ckpt (losing at most the epoch it
 # was in). A sweep stopped for good (max_num_timeout used up, a crash) goes on by launching the same
 # command again with the sweep dir it printed: `... hydra.sweep.dir=outputs/train/multirun/<time>`;
@@ -11,7 +11,7 @@
 defaults:
   - submitit_slurm
 
-_target_: hydra_plugins.diffusion_framework_launchers.SlurmLauncher
+_target_: hydra_plugins.diffusion_framework_launchers._launchers.SlurmLauncher
 partition: null           # the cluster's; required on most: hydra.launcher.partition=<name>
 timeout_min: 1440         # per attempt; a longer run is requeued at the limit and resumes
 max_num_timeout: 20       # requeues after a timeout (preemptions are requeued without limit)

@@ -6,5 +6,5 @@
 defaults:
   - submitit_local
 
-_target_: hydra_plugins.diffusion_framework_launchers.LocalLauncher
+_target_: hydra_plugins.diffusion_framework_launchers._launchers.LocalLauncher
 timeout_min: 60

@@ -1,9 +1,9 @@
 """hydra-submitit-launcher's launchers with run dirs that survive requeueing (conf/hydra/launcher/slurm*.yaml).
 
-Hydra takes launchers from the `hydra_plugins` package only, hence this file's place. submitit
-requeues a timed-out or preempted job by pickling the launcher's `checkpoint()` and calling the
-launcher anew in the requeued process; SLURM's own requeue (`--requeue`: node failure) reruns the
-first pickle. Either way every attempt of a job comes through `__call__`, which gives it
+submitit requeues a timed-out or preempted job by pickling what the launcher's `checkpoint()`
+returns (the launcher and the job's arguments) and calling the launcher anew in the requeued
+process; SLURM's own requeue (`--requeue`: node failure) reruns the first pickle. Either way every
+attempt of a job comes through `__call__`, which gives it
 
 - the sweep dir resolved once, when the sweep was submitted (its `${now:}` is not evaluated again),
 - a run dir of its own: the configured subdir plus the job's number (without it the jobs of a
@@ -25,10 +25,7 @@ from omegaconf import OmegaConf
 import diffusion_framework.configs  # noqa: E402, F401
 import workspaces.base_workspace  # noqa: E402, F401  (the run-dir resolver, df_task_tag)
 
-try:
-    from hydra_plugins.hydra_submitit_launcher import submitit_launcher
-except ImportError:  # no slurm extra: nothing to extend (hydra/launcher=slurm then names the missing plugin)
-    submitit_launcher = None
+from hydra_plugins.hydra_submitit_launcher import submitit_launcher
 
 
 class RequeueableJobs:
@@ -47,9 +44,9 @@ class RequeueableJobs:
         return super().__call__([*sweep_overrides, *pinned], job_dir_key, job_num, job_id, singleton_state)
 
 
-if submitit_launcher is not None:
-    class SlurmLauncher(RequeueableJobs, submitit_launcher.SlurmLauncher):
-        pass
+class SlurmLauncher(RequeueableJobs, submitit_launcher.SlurmLauncher):
+    pass
 
-    class LocalLauncher(RequeueableJobs, submitit_launcher.LocalLauncher):
-        pass
+
+class LocalLauncher(RequeueableJobs, submitit_launcher.LocalLauncher):
+    pass
