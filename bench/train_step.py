@@ -5,19 +5,23 @@
     python bench/train_step.py --baseline 1fa1308 [--rounds 2] # beside another revision's code, as a ratio
     python bench/train_step.py --compare training.amp=true     # beside a config change (bf16 autocast), as a ratio
     python bench/train_step.py --profile                       # milliseconds per part of one step
+    python bench/train_step.py --distributed [--demo]          # 1 and 2 training processes (gloo), as a ratio
 
 Batch 32, two 96x96 cameras with an 84x84 crop, horizon 16, n_obs_steps 2, the default (paper-size)
 encoder and denoiser configs; --demo: 32x32 cameras, one frame, experiment=cpu_demo. A step is the
 workspace's real training step: loss, backward, gradient clipping, AdamW, EMA. --profile splits it
 into the parts train_step labels (encoder, denoiser, loss, backward, clip, optimizer, ema) plus the
-DataLoader's time per batch ("data", uint8 images from an in-memory replay buffer). One JSON object
-per line; the last lines put the alternatives side by side as ratios.
+DataLoader's time per batch ("data", uint8 images from an in-memory replay buffer). --distributed:
+the same global batch over 1 and 2 processes (gloo, as under torchrun: each its share of the batch
+and --threads // N threads, DistributedDataParallel averaging the gradients). One JSON object per
+line; the last lines put the alternatives side by side as ratios.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
+import socket
 import sys
 import tempfile
 import time
@@ -37,20 +41,24 @@ PARTS = ["encoder", "denoiser", "loss", "backward", "clip", "optimizer", "ema"]
 
 
 def workspace(encoder: str, denoiser: str, out: str, extra: list[str], image_size: int, n_obs_steps: int):
+    """The training workspace, one of several processes if RANK/WORLD_SIZE/MASTER_* say so."""
     cfg = compose_arch(encoder, denoiser, list(extra), image_size, n_obs_steps)
     ws = TrainDiffusionWorkspace(cfg, output_dir=out)
     fit_synthetic_normalizer(ws.model)
     ws.ema.copy_from(ws.model)
+    ws.distribute()
     ws.model.train()
     return ws
 
 
 def measure(encoder: str, denoiser: str, batch_size: int, steps: int, extra: list[str] = (),
             image_size: int = IMAGE_SIZE, n_obs_steps: int = N_OBS_STEPS) -> dict:
-    """Median seconds per training step on a synthetic batch (after one warm-up step)."""
+    """Median seconds per training step on a synthetic batch (after one warm-up step); of several
+    processes, this one's share of the global `batch_size`."""
     with tempfile.TemporaryDirectory() as out:
         ws = workspace(encoder, denoiser, out, list(extra), image_size, n_obs_steps)
-        batch = synthetic_batch(batch_size, image_size=image_size, n_obs_steps=ws.cfg.n_obs_steps)
+        batch = synthetic_batch(batch_size // ws.dist.world_size, seed=ws.dist.rank, image_size=image_size,
+                                n_obs_steps=ws.cfg.n_obs_steps)
         ws.train_step(batch)  # warm-up
         times = []
         for _ in range(steps):
@@ -58,6 +66,7 @@ def measure(encoder: str, denoiser: str, batch_size: int, steps: int, extra: lis
             ws.train_step(batch)
             times.append(time.perf_counter() - start)
         n_params = sum(p.numel() for p in ws.model.parameters())
+        ws.dist.close()
     step_s = sorted(times)[len(times) // 2]
     return {"bench": "train_step", "arch": arch_name(encoder, denoiser), "overrides": list(extra), "batch": batch_size,
             "median_step_s": round(step_s, 3), "samples_per_s": round(batch_size / step_s, 2),
@@ -83,6 +92,36 @@ def profile(encoder: str, denoiser: str, batch_size: int, steps: int, extra: lis
             "batch": batch_size, "steps": steps, "threads": torch.get_num_threads(), **parts}
 
 
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def measure_rank(rank: int, processes: int, port: int, threads: int, kwargs: dict, out: str) -> None:
+    """One of `processes` spawned processes: the environment torchrun gives a rank, then `measure`;
+    rank 0 writes the result to `out`."""
+    os.environ.update(RANK=str(rank), LOCAL_RANK=str(rank), WORLD_SIZE=str(processes), MASTER_ADDR="127.0.0.1",
+                      MASTER_PORT=str(port))
+    torch.set_num_threads(threads)
+    result = measure(**kwargs)
+    if rank == 0:
+        with open(out, "w") as f:
+            json.dump(result, f)
+
+
+def measure_processes(processes: int, total_threads: int, kwargs: dict) -> dict:
+    """`measure` over `processes` training processes sharing `total_threads` (the global batch unchanged)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        out = os.path.join(tmp, "rank0.json")
+        torch.multiprocessing.spawn(measure_rank, nprocs=processes,
+                                    args=(processes, free_port(), total_threads // processes, kwargs, out))
+        with open(out) as f:
+            result = json.load(f)
+    return {**result, "bench": "train_step_distributed", "processes": processes,
+            "batch_per_process": kwargs["batch_size"] // processes}  # "threads": each process's
+
+
 def side_by_side(label: str, runs: dict[str, list[dict]]) -> dict:
     """Median samples/s of each alternative, and each one's ratio to the first (the baseline, if any)."""
     medians = {name: float(np.median([r["samples_per_s"] for r in rs])) for name, rs in runs.items()}
@@ -103,7 +142,12 @@ def main() -> None:
                         help="also measure with this config override (repeatable), alternately")
     parser.add_argument("--rounds", type=int, default=2, help="alternating rounds of --baseline/--compare")
     parser.add_argument("--profile", action="store_true", help="milliseconds per part of a step")
+    parser.add_argument("--distributed", action="store_true",
+                        help="1 and 2 training processes (gloo) on the same global batch, alternately")
     args = parser.parse_args()
+    if args.distributed and (args.threads < 2 or args.batch % 2):
+        parser.error(f"--distributed: --threads={args.threads} and --batch={args.batch} are shared by 2 processes; "
+                     "expected --threads >= 2 and an even --batch")
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     archs = [a for a in TABLE1 if args.arch in (None, arch_name(*a))]
@@ -118,6 +162,14 @@ def main() -> None:
         label = arch_name(encoder, denoiser) + (" cpu_demo" if args.demo else "")
         if args.profile:
             print(json.dumps(profile(**kwargs)), flush=True)
+            continue
+        if args.distributed:
+            runs = {f"{n} process{'es' if n > 1 else ''}": [] for n in (1, 2)}
+            for _ in range(args.rounds):
+                for n, name in enumerate(runs, start=1):
+                    runs[name].append(measure_processes(n, args.threads, kwargs))
+                    print(json.dumps(runs[name][-1]), flush=True)
+            print(json.dumps(side_by_side(label, runs)), flush=True)
             continue
         if not (args.baseline or args.compare):
             print(json.dumps(measure(**kwargs)), flush=True)

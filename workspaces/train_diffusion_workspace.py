@@ -300,6 +300,11 @@ class TrainDiffusionWorkspace(BaseWorkspace):
         resumed = self._restore_or_start()
         if self.dist.is_main:
             self._record_manifest(resumed)
+        self.distribute()
+
+    def distribute(self) -> None:
+        """Under torchrun, wrap the loss in DistributedDataParallel, which averages the ranks' gradients
+        (setup() does; so does bench/train_step.py --distributed)."""
         if self.dist.enabled:
             cuda = self.device.type == "cuda"
             self.loss = torch.nn.parallel.DistributedDataParallel(
