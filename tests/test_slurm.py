@@ -111,3 +111,31 @@ def test_a_job_submitit_requeues_comes_back_in_its_run_dir_and_resumes(buffer, t
     assert 1 <= int(resumed[0].split(" at epoch ")[1].split(",")[0]) < epochs
     assert logged_epochs(run) == list(range(1, epochs + 1))  # the epoch count went on, no epoch twice
     assert latest_epoch(run) == epochs
+
+
+def test_the_slurm_preset_submits_a_requeueable_array(buffer, tmp_path):
+    """hydra/launcher=slurm up to sbatch (a stand-in that keeps the script): the preset's values are
+    ones submitit takes, and the job array asks for requeueing and the warning signal."""
+    bin_dir, script = tmp_path / "bin", tmp_path / "sbatch_script.sh"
+    bin_dir.mkdir()
+    (bin_dir / "srun").write_text("#!/bin/sh\n")
+    (bin_dir / "sbatch").write_text(f'#!/bin/sh\ncat "$1" > {script}\necho "Submitted batch job 4242"\n')
+    for tool in ("srun", "sbatch"):
+        os.chmod(bin_dir / tool, 0o755)
+    command = [c.replace("slurm_local", "slurm") for c in sweep_command(tmp_path / "sweep", buffer, "seed=0,1")]
+    env = {**os.environ, "PATH": f"{bin_dir}{os.pathsep}{os.environ['PATH']}"}
+    proc = subprocess.Popen([*command, "hydra.launcher.partition=gpu"], cwd=REPO_ROOT, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not script.exists():  # then it waits for the jobs, which this stand-in never runs
+            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()[0][-4000:]
+            time.sleep(0.1)
+        time.sleep(0.5)  # the stand-in has finished writing
+    finally:
+        proc.kill()
+        proc.communicate()
+    sbatch = set(read(script).splitlines())
+    assert {"#SBATCH --requeue", "#SBATCH --signal=USR2@120", "#SBATCH --partition=gpu", "#SBATCH --time=1440",
+            "#SBATCH --gpus-per-node=1", "#SBATCH --cpus-per-task=8", "#SBATCH --mem=64GB",
+            "#SBATCH --array=0-1%2"} <= sbatch, sorted(sbatch)
