@@ -2,9 +2,9 @@
 #   python train.py -m hydra/launcher=slurm hydra.launcher.partition=gpu encoder=resnet18,fpn_resnet34 denoiser=unet,transformer
 #   python train.py -m hydra/launcher=slurm hydra.launcher.partition=gpu hydra.launcher.timeout_min=240 seed=0,1,2
 # Each job trains in <sweep dir>/<task>/<encoder>-<denoiser>/<job number>, with training.resume=true
-# (hydra_plugins/diffusion_framework_launchers/_launchers.py): a job that times out or is preempted is requeued by
-# submitit and resumes its own run dir from checkpoints/latest.ckpt (losing at most the epoch it
-# was in). A sweep stopped for good (max_num_timeout used up, a crash) goes on by launching the same
+# whatever the command line says (hydra_plugins/diffusion_framework_launchers/_launchers.py): a job
+# that times out or is preempted is requeued by submitit and resumes its own run dir from
+# checkpoints/latest.ckpt (losing at most the epoch it was in); a first attempt starts fresh. A sweep stopped for good (max_num_timeout used up, a crash) goes on by launching the same
 # command again with the sweep dir it printed: `... hydra.sweep.dir=outputs/train/multirun/<time>`;
 # finished jobs resume at their last epoch and end at once.
 # submitit's files (sbatch script, pickles, each job's stdout/stderr): <sweep dir>/.submitit/<job id>/
@@ -22,5 +22,6 @@ gpus_per_node: 1
 cpus_per_task: 8          # DataLoader workers (dataloader.num_workers: 4, val: 2) plus the training process
 mem_gb: 64                # the replay buffers are held in memory (dataset.in_memory: true)
 additional_parameters:
-  requeue: true           # sbatch --requeue: SLURM may requeue the job (node failure, preemption), and
-                          # `scontrol requeue` (submitit's) works where the cluster's JobRequeue is 0
+  requeue: true           # sbatch --requeue: the job may be requeued (by SLURM after a node failure or a
+                          # preemption, by submitit's `scontrol requeue`) also where the cluster's default,
+                          # JobRequeue=0, is not to
