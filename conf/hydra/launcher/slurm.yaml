@@ -4,8 +4,9 @@
 # Each job trains in <sweep dir>/<task>/<encoder>-<denoiser>/<job number>, with training.resume=true
 # whatever the command line says (hydra_plugins/diffusion_framework_launchers/_launchers.py): a job
 # that times out or is preempted is requeued by submitit and resumes its own run dir from
-# checkpoints/latest.ckpt (losing at most the epoch it was in); a first attempt starts fresh. A sweep stopped for good (max_num_timeout used up, a crash) goes on by launching the same
-# command again with the sweep dir it printed: `... hydra.sweep.dir=outputs/train/multirun/<time>`;
+# checkpoints/latest.ckpt (losing at most the epoch it was in); a first attempt starts fresh.
+# A sweep stopped for good (max_num_timeout used up, a crash) goes on by launching the same command
+# again with the sweep dir it printed: `... hydra.sweep.dir=outputs/train/multirun/<time>`;
 # finished jobs resume at their last epoch and end at once.
 # submitit's files (sbatch script, pickles, each job's stdout/stderr): <sweep dir>/.submitit/<job id>/
 defaults:
