@@ -2,7 +2,7 @@
 executor. Each job of a sweep trains in a run dir of its own under the sweep dir it was given; the
 same command launched again resumes every job there; and a job that submitit requeues (the signal
 SLURM sends before a time limit or a preemption, here sent by the test) comes back in the same run
-dir and goes on from its latest.ckpt."""
+dir and goes on from its latest.ckpt. hydra/launcher=slurm itself is run up to sbatch."""
 from __future__ import annotations
 
 import glob
