@@ -21,10 +21,16 @@ from typing import Any, Sequence
 
 from omegaconf import DictConfig, OmegaConf
 
-import diffusion_framework.configs as configs  # a module, not its names: configs imports the study schemas
 from diffusion_framework.experiments.scale import Scale
 
 EXPERT = "scripted_expert"       # the operator recorded with the sim's demonstrations
+
+
+def conf_dir() -> str:
+    """conf/ (imported when called: diffusion_framework.configs imports the studies' schemas)."""
+    from diffusion_framework.configs import CONF_DIR
+
+    return CONF_DIR
 
 
 class StageFailed(RuntimeError):
@@ -33,9 +39,9 @@ class StageFailed(RuntimeError):
 
 def task_facts(task: str) -> DictConfig:
     """conf/task/<task>.yaml: its cases and the paper's facts (paper.n_demos, paper.vpr, ...)."""
-    path = os.path.join(configs.CONF_DIR, "task", f"{task}.yaml")
+    path = os.path.join(conf_dir(), "task", f"{task}.yaml")
     if not os.path.isfile(path):
-        known = sorted(f[:-5] for f in os.listdir(os.path.join(configs.CONF_DIR, "task")) if f.endswith(".yaml"))
+        known = sorted(f[:-5] for f in os.listdir(os.path.join(conf_dir(), "task")) if f.endswith(".yaml"))
         raise ValueError(f"task {task!r}: no {path}; the tasks are {', '.join(known)}")
     return OmegaConf.load(path)
 
@@ -54,7 +60,7 @@ class Buffer:
 
 def architecture_overrides(arch: str, scale: Scale) -> list[str]:
     """train.py overrides that pick a Table I architecture (conf/experiment/table1/) at this scale."""
-    if not os.path.isfile(os.path.join(configs.CONF_DIR, "experiment", "table1", f"{arch}.yaml")):
+    if not os.path.isfile(os.path.join(conf_dir(), "experiment", "table1", f"{arch}.yaml")):
         raise ValueError(f"architecture {arch!r}: no conf/experiment/table1/{arch}.yaml")
     return [f"+experiment/table1={arch}", *scale.architecture.get(arch, [])]
 
@@ -147,7 +153,7 @@ class Runner:
                "WANDB_MODE": os.environ.get("WANDB_MODE", "offline")}
         start = time.monotonic()
         with open(log, "a") as out:
-            rc = subprocess.run([self.python, *argv], cwd=os.path.dirname(configs.CONF_DIR), stdout=out, stderr=subprocess.STDOUT, env=env).returncode
+            rc = subprocess.run([self.python, *argv], cwd=os.path.dirname(conf_dir()), stdout=out, stderr=subprocess.STDOUT, env=env).returncode
         seconds = time.monotonic() - start
         record = {"stage": kind, "name": name, "seconds": round(seconds, 1), "rc": rc, "command": command,
                   "finished": time.strftime("%Y-%m-%d %H:%M:%S")}

@@ -20,10 +20,9 @@ from hydra.core.utils import JobReturn
 from omegaconf import OmegaConf
 
 # A job process unpickles this module's launcher first, then the ConfigStore it carries: what train.py
-# imports before Hydra starts comes first here too, in its order (the study schemas' modules import
-# each other in a cycle that only diffusion_framework.configs enters cleanly).
+# imports before Hydra starts comes first here too (the typed schemas, the run-dir resolver df_task_tag).
 import diffusion_framework.configs  # noqa: E402, F401
-import workspaces.base_workspace  # noqa: E402, F401  (the run-dir resolver, df_task_tag)
+import workspaces.base_workspace  # noqa: E402, F401
 
 from hydra_plugins.hydra_submitit_launcher import submitit_launcher
 
