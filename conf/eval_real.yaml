@@ -3,6 +3,7 @@
 #   python eval_real.py run_dir=<run> 'checkpoints=[<run>/checkpoints/epoch=0300.ckpt]' n_trials=10
 #   python eval_real.py env=real ballot=terminal run_dir=<run> 'evaluators=[ann,bob,cy,dee]'
 #   python eval_real.py env=sim run_dir=<run> heldout_trials=5 case_seed=1   # + held-out trials, other layouts
+#   python eval_real.py env=sim run_dir=<run> workers=2   # trials in 2 processes, same results as workers=1
 #   python eval_real.py env=sim run_dir=<run> logging.mode=online logging.max_videos=8   # shared on wandb (default: offline)
 #   python eval_real.py env=sim run_dir=<run> rollout.inference_s=measured env.latency.robot_action_s=0.1 \
 #     'env.cameras.latency_s={camera_0:0.1,camera_1:0.1}'      # as on hardware: latencies charged to the sim
@@ -25,6 +26,8 @@ allow_operator_evaluators: false   # evaluators who teleoperated the training da
 seed: 0                    # trial seeds derive from (seed, checkpoint, case, trial)
 heldout_trials: 0          # per case: the chosen checkpoint again, on seeds no sweep trial used; 0: off
 case_seed: null            # sim: draw the cases (layouts) from this seed, not training's task.sim.case_seed
+workers: 1                 # >= 1; >1: env=sim trials in that many processes (ballot=sim only), stored in the
+                           # serial order, so the results are the same (diffusion_framework/eval/parallel.py)
 
 stop_key: s                # key that ends a trial early (read only when stdin is a terminal); null: none
 progress: true

@@ -10,17 +10,19 @@ from __future__ import annotations
 import functools
 import logging
 import os
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Iterator, Mapping
 
 from omegaconf import DictConfig, OmegaConf
 
 from diffusion_framework.common.manifest import RunManifest, policy_file_path, read_manifest, run_dir_of
-from diffusion_framework.eval.ballot import ballot_protocol, ballot_session, make_ballot
+from diffusion_framework.env.config import SimEnvConfig
+from diffusion_framework.eval.ballot import PanelBallot, TerminalBallot, ballot_protocol, ballot_session, make_ballot
 from diffusion_framework.eval.report import EvalInfo, choose_best, heldout_markdown, markdown_table, write_report
 from diffusion_framework.eval.rollout import RolloutConfig, StopKey, run_rollout
-from diffusion_framework.eval.sweep import (CheckpointInfo, RolloutResult, TrialSpec, find_checkpoints, planned_seeds,
-                                             run_heldout, run_sweep)
+from diffusion_framework.eval.sweep import (CheckpointInfo, ParallelTrialRunner, RolloutResult, TrialRunner, TrialSpec,
+                                             find_checkpoints, planned_seeds, run_heldout, run_sweep)
 from diffusion_framework.eval.votes import FILENAME, TrialKey, VoteStore
 from diffusion_framework.eval.vpr import VPRTable
 from diffusion_framework.eval.wandb_report import share_evaluation
@@ -60,6 +62,22 @@ def heldout_trials_of(cfg: DictConfig) -> int:
     value = cfg.heldout_trials
     if isinstance(value, bool) or not isinstance(value, int) or value < 0:
         raise ValueError(f"heldout_trials must be 0 (off) or a positive number of trials per case, got {value!r}")
+    return value
+
+
+def workers_of(cfg: DictConfig, ballot) -> int:
+    """``workers`` checked: 1 (trials one at a time, in this process) or more worker processes, which only
+    the simulation with a ballot that needs nobody at the machine allows (ballot=sim)."""
+    value = cfg.workers
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"workers must be 1 (serial) or more worker processes, got {value!r}")
+    if value > 1 and cfg.env.get("_target_") != SimEnvConfig._target_:
+        raise ValueError(f"workers={value}: only the simulation (env=sim) runs trials in parallel; "
+                         f"env._target_ is {cfg.env.get('_target_')!r} (one robot runs one trial at a time): "
+                         "set workers=1")
+    if value > 1 and isinstance(ballot, (PanelBallot, TerminalBallot)):
+        raise ValueError(f"workers={value}: ballot={ballot.name} has people vote on one trial at a time; "
+                         "parallel trials need ballot=sim: set workers=1")
     return value
 
 
@@ -144,6 +162,29 @@ def arrange_each_case(env) -> Callable[[TrialSpec], None]:
     return ready
 
 
+def policy_runner(env, *, load: Callable[[str], tuple[Any, Any]], rollout: RolloutConfig,
+                  shape_meta: Mapping[str, Any], stop_key: str | None) -> PolicyTrialRunner:
+    """The trial runner of an evaluation on `env` (in this process, or once in each worker process)."""
+    return PolicyTrialRunner(env, load, rollout, shape_meta, stop_key=stop_key, ready=arrange_each_case(env))
+
+
+@contextmanager
+def trial_runner(workers: int, env, make_runner: Callable[[Any], PolicyTrialRunner], make_worker_env: Callable,
+                 episodes_path: str | None) -> Iterator[TrialRunner | ParallelTrialRunner]:
+    """The sweep's runner: on `env` in this process (workers=1), or a pool of `workers` processes, each with
+    its own env (`make_worker_env`) and runner, while this process appends the trial episodes (if any) to
+    `episodes_path` (eval/parallel.py)."""
+    if workers == 1:
+        yield make_runner(env)
+        return
+    from diffusion_framework.data.replay_buffer import ReplayBuffer
+    from diffusion_framework.eval.parallel import WorkerPool
+
+    with ReplayBuffer.create_or_open(episodes_path) if episodes_path else nullcontext() as episodes, \
+            WorkerPool(workers, make_worker_env, make_runner, episodes) as pool:
+        yield pool
+
+
 def rollout_config(cfg_rollout, task_time_limit_s: float, episodes_path: str, simulated: bool) -> RolloutConfig:
     """`rollout.*` of eval_real.yaml for this task's trials; `inference_s` only where time is simulated."""
     rollout = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(RolloutConfig), cfg_rollout))
@@ -197,8 +238,11 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     train_cfg = read_policy_config(policy_file_path(checkpoints[0].path))
     task_cfg, layouts = eval_task(train_cfg.task, cfg.case_seed)
     pcfg = cfg.policy
+    ballot = make_ballot(_plain(cfg.ballot), evaluators)
+    workers = workers_of(cfg, ballot)
     episodes_path = os.path.join(eval_dir, "rollouts.zarr")
-    with make_env(cfg.env, task_cfg, replay_buffer_path=episodes_path if cfg.rollout.record_video else None) as env:
+    in_this_process = episodes_path if cfg.rollout.record_video and workers == 1 else None  # else: the pool's
+    with make_env(cfg.env, task_cfg, replay_buffer_path=in_this_process) as env:
         if layouts and not env.scene.simulated:
             raise ValueError(f"case_seed={layouts['case_seed']}: only the simulation (env=sim) draws layouts; "
                              "on hardware set case_seed=null")
@@ -212,14 +256,15 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
                     "time_limit_s": rollout.time_limit_s, "latency_s": rollout.latency_s,
                     **optional_timing(rollout),
                     "env": _plain(cfg.env), **optional_protocol(heldout_trials, layouts, judges_own_data)}
-        runner = PolicyTrialRunner(env, functools.partial(load_for_eval, pcfg=pcfg), rollout,
-                                   _plain(train_cfg.task.shape_meta), stop_key=cfg.stop_key,
-                                   ready=arrange_each_case(env))
-        ballot = make_ballot(_plain(cfg.ballot), evaluators)
-        log.info("evaluating %d checkpoints x %d cases x %d trials into %s",
-                 len(checkpoints), len(cases), cfg.n_trials, eval_dir)
+        make_runner = functools.partial(policy_runner, load=functools.partial(load_for_eval, pcfg=pcfg),
+                                        rollout=rollout, shape_meta=_plain(train_cfg.task.shape_meta),
+                                        stop_key=cfg.stop_key)
+        log.info("evaluating %d checkpoints x %d cases x %d trials into %s%s", len(checkpoints), len(cases),
+                 cfg.n_trials, eval_dir, f" with {workers} worker processes" if workers > 1 else "")
         with VoteStore(os.path.join(eval_dir, FILENAME), evaluators, protocol) as store, \
-                ballot_session(ballot, store):
+                ballot_session(ballot, store), \
+                trial_runner(workers, env, make_runner, functools.partial(make_env, cfg.env, task_cfg),
+                             rollout.episodes_path) as runner:
             sweep = {"store": store, "ballot": ballot, "run_trial": runner, "eval_dir": eval_dir,
                      "progress": bool(cfg.progress)}
             table = run_sweep(checkpoints, cases, int(cfg.n_trials), seed=int(cfg.seed), **sweep)

@@ -13,7 +13,7 @@ import glob
 import os
 import re
 from dataclasses import dataclass, field
-from typing import Any, Collection, Iterable, Protocol, Sequence
+from typing import Any, Collection, Iterable, Iterator, Protocol, Sequence, runtime_checkable
 
 from tqdm.auto import tqdm
 
@@ -116,6 +116,23 @@ class TrialRunner(Protocol):
     def __call__(self, spec: TrialSpec) -> RolloutResult: ...
 
 
+@runtime_checkable
+class ParallelTrialRunner(Protocol):
+    """Runs several trials at once (eval/parallel.py's worker pool) and hands their rollouts back in the
+    order of `specs`, drawing each spec only when it can start."""
+
+    def run_in_order(self, specs: Iterable[TrialSpec]) -> Iterator[tuple[TrialSpec, RolloutResult]]: ...
+
+
+def rollouts_in_order(run_trial: TrialRunner | ParallelTrialRunner,
+                      specs: Iterable[TrialSpec]) -> Iterator[tuple[TrialSpec, RolloutResult]]:
+    """Each spec with its rollout, in the order of `specs`: several at once with a `ParallelTrialRunner`,
+    else one at a time (each spec drawn after the previous trial was handed back)."""
+    if isinstance(run_trial, ParallelTrialRunner):
+        return run_trial.run_in_order(specs)
+    return ((spec, run_trial(spec)) for spec in specs)
+
+
 def trial_dir(eval_dir: str, key: TrialKey, attempt: int) -> str:
     return os.path.join(eval_dir, "trials", key.checkpoint, f"case_{key.case:02d}",
                         f"trial_{key.trial:02d}", f"attempt_{attempt}")
@@ -138,14 +155,16 @@ def planned_seeds(checkpoints: Sequence[CheckpointInfo], cases: Iterable[int], n
 
 
 def run_sweep(checkpoints: Sequence[CheckpointInfo], cases: Iterable[int], n_trials: int, *,
-              store: VoteStore, ballot: Ballot | PanelBallot, run_trial: TrialRunner, eval_dir: str, seed: int = 0,
-              progress: bool = True) -> VPRTable:
+              store: VoteStore, ballot: Ballot | PanelBallot, run_trial: TrialRunner | ParallelTrialRunner,
+              eval_dir: str, seed: int = 0, progress: bool = True) -> VPRTable:
     """Run every trial that is not complete yet; each vote is committed as it is cast.
 
     A ``Ballot`` is asked for each evaluator's vote in turn and the sweep stores it. A ``PanelBallot``
     (ballot=web) collects the whole panel's votes on a trial into the store itself, and returns when
     the trial is closed; with one, a trial whose rollout was recorded resumes with the votes cast on
-    it so far instead of running again.
+    it so far instead of running again. Trials start (``begin_trial``) in plan order as the runner
+    draws them, and their rollouts and votes are stored in that order, also where a
+    ``ParallelTrialRunner`` runs several at once: the store is the same as one trial at a time makes.
     """
     seeds = planned_seeds(checkpoints, cases, n_trials, seed)
     keys = list(seeds)
@@ -155,26 +174,32 @@ def run_sweep(checkpoints: Sequence[CheckpointInfo], cases: Iterable[int], n_tri
     bar = tqdm(total=len(keys), initial=len(keys) - len(pending), desc="eval trials", unit="trial",
                disable=not progress, dynamic_ncols=True)
     collect = ballot.collect if isinstance(ballot, PanelBallot) else None
-    try:
+
+    def vote(key: TrialKey, attempt: int, success: bool | None) -> None:
+        for_vote = TrialForVote(key, success, trial_dir(eval_dir, key, attempt))
+        if collect:
+            collect(for_vote, attempt, store)
+        else:
+            for evaluator in store.evaluators:
+                store.cast_vote(key, attempt, evaluator, ballot.vote(evaluator, for_vote))
+        bar.update(1)
+
+    def started() -> Iterator[TrialSpec]:
+        """The pending trials to roll out, each begun in the store when the runner draws it."""
         for key in pending:
             bar.set_postfix_str(str(key))
             s = seeds[key]
             attempt = store.open_attempt(key, s) if collect else None
-            if attempt is None:
-                attempt = store.begin_trial(key, s)
-                spec = TrialSpec(key, by_name[key.checkpoint], s, attempt, trial_dir(eval_dir, key, attempt))
-                result = run_trial(spec)
-                store.record_rollout(key, attempt, result.success, result.summary)
-                success = result.success
-            else:  # a panel ballot resumes the trial its votes were being collected on
-                success = store.rollout(key)["success"]
-            for_vote = TrialForVote(key, success, trial_dir(eval_dir, key, attempt))
-            if collect:
-                collect(for_vote, attempt, store)
-            else:
-                for evaluator in store.evaluators:
-                    store.cast_vote(key, attempt, evaluator, ballot.vote(evaluator, for_vote))
-            bar.update(1)
+            if attempt is not None:  # a panel ballot resumes the trial its votes were being collected on
+                vote(key, attempt, store.rollout(key)["success"])
+                continue
+            attempt = store.begin_trial(key, s)
+            yield TrialSpec(key, by_name[key.checkpoint], s, attempt, trial_dir(eval_dir, key, attempt))
+
+    try:
+        for spec, result in rollouts_in_order(run_trial, started()):
+            store.record_rollout(spec.key, spec.attempt, result.success, result.summary)
+            vote(spec.key, spec.attempt, result.success)
     finally:
         bar.close()
     wanted = set(keys)
@@ -182,8 +207,8 @@ def run_sweep(checkpoints: Sequence[CheckpointInfo], cases: Iterable[int], n_tri
 
 
 def run_heldout(chosen: CheckpointInfo, cases: Iterable[int], n_trials: int, *, sweep_seeds: Collection[int],
-                store: VoteStore, ballot: Ballot | PanelBallot, run_trial: TrialRunner, eval_dir: str, seed: int = 0,
-                progress: bool = True) -> VPRTable:
+                store: VoteStore, ballot: Ballot | PanelBallot, run_trial: TrialRunner | ParallelTrialRunner,
+                eval_dir: str, seed: int = 0, progress: bool = True) -> VPRTable:
     """Evaluate the checkpoint the sweep chose again: ``n_trials`` new trials per case, resumable.
 
     The trials are stored under '<name>@heldout' (so they never mix with, nor compete with, the
