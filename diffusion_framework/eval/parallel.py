@@ -59,8 +59,6 @@ class WorkerPool:
 
     def __init__(self, workers: int, make_env: Callable[..., Any], make_runner: Callable[[Any], TrialRunner],
                  episodes=None) -> None:
-        if workers < 1:
-            raise ValueError(f"WorkerPool: workers must be >= 1, got {workers!r}")
         self.workers, self.make_env, self.make_runner, self.episodes = workers, make_env, make_runner, episodes
         self._procs: list[Any] = []
         self._conns: list[Connection] = []
