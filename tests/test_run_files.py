@@ -124,5 +124,6 @@ def test_the_eval_report_describes_the_run_from_its_manifest_without_the_trainin
     overrides = eval_overrides("null", eval_dir, cases="[0]", n_trials=1, **{"rollout.record_video": "false"})
     summary = evaluate(compose_config("eval_real", [*overrides, f"checkpoints=['{ckpt}']"]))
     assert (summary["task"], summary["architecture"], summary["n_demos"]) == ("pick_place", "Res18/UNet", 4)
-    assert "(Res18/UNet, trained on 4 demos)" in open(os.path.join(eval_dir, "report.md")).read()
+    assert summary["operators"] == ["synth"]  # who teleoperated them, from the manifest too
+    assert "(Res18/UNet, trained on 4 demos teleoperated by synth)" in open(os.path.join(eval_dir, "report.md")).read()
     assert os.path.realpath(os.path.join(eval_dir, "best.safetensors")) == os.path.realpath(policy_file_path(ckpt))
