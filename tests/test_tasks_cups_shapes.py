@@ -47,7 +47,7 @@ def test_shape_distinguish_needs_the_matching_shape_alone_on_the_plate():
     world = sim_world("shape_distinguish")
     world.reset(0, seed=0)
     task, sim = world.task, world.sim
-    match = MATCH[task.shown_shape(sim)]
+    match = MATCH[task.shown_shape()]
     wrong = next(f for f in MATCH.values() if f != match)
     assert not world.is_success()
     put_on_plate(sim, wrong)
@@ -59,13 +59,25 @@ def test_shape_distinguish_needs_the_matching_shape_alone_on_the_plate():
     assert world.is_success()
 
 
+def test_shape_distinguish_judges_by_the_cases_card_when_the_plate_is_pushed_off_the_spare_cards():
+    world = sim_world("shape_distinguish")
+    world.reset(0, seed=0)
+    task, sim = world.task, world.sim
+    match = MATCH[task.shown_shape()]
+    sim.set_object_pose("plate", (0.05, -0.2, sim.object_spec("plate").half_height), 0.0)  # both spares show now
+    settle(sim)
+    assert not world.is_success()
+    put_on_plate(sim, match)
+    assert world.is_success()
+
+
 def test_cases_show_different_cards_and_the_spare_cards_stay_hidden():
     world = sim_world("shape_distinguish", "task.image_size=[32,32]", render=True)
     task, sim = world.task, world.sim
     shown = []
     for case in range(task.n_cases):
         world.reset(case, seed=0)
-        shown.append(task.shown_shape(sim))
+        shown.append(task.shown_shape())
     assert set(shown) == {"circle", "square", "rectangle"}  # the policy has to look at the card
     a, b = 0, shown.index(next(s for s in shown if s != shown[0]))
     images = {}

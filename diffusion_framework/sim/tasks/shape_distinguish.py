@@ -4,9 +4,10 @@ Three foam shapes of one colour stand on the table: a disc (short cylinder), a c
 long box). A dark card lying flat shows one shape: a circle, a square or a rectangle. Every card
 is in the scene (objects are fixed per task): the case decides which card lies on the table; the
 other two lie stacked, centred, under the plate, which covers them from both cameras (the plate
-always rests on two cards, so it looks the same in every case). The expert and the success
-predicate read the shown card from the scene (the card the plate does not cover), so the policy
-has to look at it: success = the matching shape on the plate, released, no other shape over it.
+always rests on two cards, so it looks the same in every case). The policy has to look at the card;
+the expert and the success predicate know it from the episode's case (a policy that pushes the
+plate off its stack uncovers the spare cards, and the scene alone no longer tells): success = the
+matching shape on the plate, released, no other shape over it.
 """
 from __future__ import annotations
 
@@ -43,8 +44,10 @@ class ShapeDistinguish(Task):
         return {n: (p, 0.0 if n == "plate" else float(rng.uniform(-np.pi / 4, np.pi / 4))) for n, p in xy.items()}
 
     def initial_poses(self, case: int, rng: np.random.Generator):
-        """The case's poses with the two unshown cards stacked under the plate (xyz poses)."""
+        """The case's poses with the two unshown cards stacked under the plate (xyz poses); the
+        episode's shown card is the case's (`shown_shape`)."""
         poses = super().initial_poses(case, rng)
+        self._shown = next(s for s in SHAPES if f"card_{s}" in poses)
         plate_xy, z = poses["plate"][0], 0.0
         for card in (c for c in CARDS if c not in poses):
             h = self.object_spec(card).half_height
@@ -56,17 +59,15 @@ class ShapeDistinguish(Task):
     def object_spec(self, name: str) -> ObjectSpec:
         return next(o for o in self.objects if o.name == name)
 
-    @staticmethod
-    def shown_shape(sim) -> str:
-        """The shape of the one card the plate does not cover."""
-        plate, radius = sim.object_pos("plate")[:2], sim.object_spec("plate").size[0]
-        shown = [s for s in SHAPES if np.linalg.norm(sim.object_pos(f"card_{s}")[:2] - plate) > radius]
-        if len(shown) != 1:
-            raise RuntimeError(f"expected one uncovered card, found {shown}")
-        return shown[0]
+    def shown_shape(self) -> str:
+        """The shape on the card of the episode's case (set when the episode's poses are drawn)."""
+        shown = getattr(self, "_shown", None)
+        if shown is None:
+            raise RuntimeError("shape_distinguish: no episode yet (reset the world to a case first)")
+        return shown
 
     def steps_in(self, sim) -> tuple[PlaceStep, ...]:
-        return (PlaceStep(MATCH[self.shown_shape(sim)], "plate"),)
+        return (PlaceStep(MATCH[self.shown_shape()], "plate"),)
 
     def is_success(self, sim) -> bool:
         """The matching shape on the plate (released) and no other shape over the plate."""
