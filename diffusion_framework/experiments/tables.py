@@ -3,7 +3,6 @@ from __future__ import annotations
 
 from typing import Mapping, Sequence
 
-FAILED = "failed"
 NOT_RUN = "-"
 
 
