@@ -4,6 +4,7 @@
     python bench/inference.py --baseline 1fa1308 [--rounds 2]   # beside another revision's code, as ratios
     python bench/inference.py --profile                          # milliseconds per part of one call
     python bench/inference.py --precision fp32,bf16              # weights in bfloat16 (CPUs with AMX) beside fp32
+    python bench/inference.py --compile off,on                   # torch.compile'd (policy.compile=true) beside eager
 
 DDPM-100, DDIM-16, DDIM-10, DPM-Solver++-5 and UniPC-5 for each Table I architecture (two 96x96
 cameras, 84x84 centre crop, horizon 16, paper-size configs). The encoder and the denoiser's
@@ -43,23 +44,31 @@ def latencies(fn, calls: int) -> np.ndarray:
     return np.asarray(out)
 
 
-def policy_and_obs(encoder: str, denoiser: str, kind: str, steps: int, precision: str = "fp32"):
+def policy_and_obs(encoder: str, denoiser: str, kind: str, steps: int, precision: str = "fp32", compile: bool = False):
     policy = hydra.utils.instantiate(compose_arch(encoder, denoiser).policy).eval()
     fit_synthetic_normalizer(policy)
     policy.set_noise_scheduler(kind, steps)
     if precision != "fp32":
         policy.set_precision(precision)
+    if compile:
+        policy.compile_for_inference()
     return policy, synthetic_batch(1)["obs"]
 
 
-def measure(encoder: str, denoiser: str, kind: str, steps: int, calls: int, precision: str = "fp32") -> dict:
-    """p50/p95 milliseconds of predict_action at batch 1, and of its encoder part."""
-    policy, obs = policy_and_obs(encoder, denoiser, kind, steps, precision)
-    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16"):
+def measure(encoder: str, denoiser: str, kind: str, steps: int, calls: int, precision: str = "fp32",
+            compile: bool = False) -> dict:
+    """p50/p95 milliseconds of predict_action at batch 1, and of its encoder part; with `compile`,
+    also the seconds the first call took (the compile)."""
+    policy, obs = policy_and_obs(encoder, denoiser, kind, steps, precision, compile)
+    start = time.perf_counter()
+    policy.predict_action(obs)  # the first call: compiles a compiled policy
+    first_s = time.perf_counter() - start
+    with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16"):
         enc = latencies(lambda: policy.encode_obs(obs), calls)
     ms = latencies(lambda: policy.predict_action(obs), calls)
     row = {"bench": "inference", "arch": arch_name(encoder, denoiser), "sampler": f"{kind}-{steps}",
-           "precision": precision, "batch": 1,
+           "precision": precision, **({"compile": True, "first_call_s": round(first_s, 1)} if compile else {}),
+           "batch": 1,
            "p50_ms": round(float(np.percentile(ms, 50)), 1), "p95_ms": round(float(np.percentile(ms, 95)), 1),
            "encoder_p50_ms": round(float(np.median(enc)), 1), "calls": len(ms), "threads": torch.get_num_threads()}
     if (row["arch"], row["sampler"]) == (TARGET["arch"], TARGET["sampler"]):
@@ -68,11 +77,12 @@ def measure(encoder: str, denoiser: str, kind: str, steps: int, calls: int, prec
     return row
 
 
-def profile(encoder: str, denoiser: str, kind: str, steps: int, calls: int, precision: str = "fp32") -> dict:
+def profile(encoder: str, denoiser: str, kind: str, steps: int, calls: int, precision: str = "fp32",
+            compile: bool = False) -> dict:
     """Milliseconds per part of one predict_action call (all sampling steps summed)."""
-    policy, obs = policy_and_obs(encoder, denoiser, kind, steps, precision)
+    policy, obs = policy_and_obs(encoder, denoiser, kind, steps, precision, compile)
     return {"bench": "inference_profile", "arch": arch_name(encoder, denoiser), "sampler": f"{kind}-{steps}",
-            "precision": precision, "calls": calls, "threads": torch.get_num_threads(),
+            "precision": precision, "compile": compile, "calls": calls, "threads": torch.get_num_threads(),
             **profile_parts(lambda: policy.predict_action(obs), PARTS, calls)}
 
 
@@ -88,15 +98,19 @@ def main() -> None:
     parser.add_argument("--profile", action="store_true", help="milliseconds per part of a call")
     parser.add_argument("--precision", default="fp32",
                         help="the policy's inference arithmetic, fp32 and/or bf16 (comma-separated: side by side)")
+    parser.add_argument("--compile", default="off",
+                        help="torch.compile the policy (policy.compile_for_inference): off and/or on, side by side")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     archs = [a for a in TABLE1 if args.arch in (None, arch_name(*a))]
     samplers = [s for s in SAMPLERS if args.sampler in (None, f"{s[0]}-{s[1]}")]
-    precisions = args.precision.split(",")
-    if not archs or not samplers or not set(precisions) <= {"fp32", "bf16"}:
-        parser.error(f"--arch/--sampler/--precision: expected one of {[arch_name(*a) for a in TABLE1]} / "
-                     f"{[f'{k}-{s}' for k, s in SAMPLERS]} / fp32,bf16")
+    precisions, compiles = args.precision.split(","), args.compile.split(",")
+    if not archs or not samplers or not set(precisions) <= {"fp32", "bf16"} or not set(compiles) <= {"off", "on"}:
+        parser.error(f"--arch/--sampler/--precision/--compile: expected one of {[arch_name(*a) for a in TABLE1]} / "
+                     f"{[f'{k}-{s}' for k, s in SAMPLERS]} / fp32,bf16 / off,on")
+    variants = {f"{p}{'+compile' if c == 'on' else ''}": {"precision": p, "compile": c == "on"}
+                for p in precisions for c in compiles}
     baseline_root = baseline.tree(args.baseline) if args.baseline else None  # exported once
     rows = []
     for encoder, denoiser in archs:
@@ -104,11 +118,11 @@ def main() -> None:
             kwargs = dict(encoder=encoder, denoiser=denoiser, kind=kind, steps=steps,
                           calls=args.ddpm_calls if steps > 20 else args.calls)
             if args.profile:
-                for precision in precisions:
-                    print(json.dumps(profile(**kwargs, precision=precision)), flush=True)
+                for variant in variants.values():
+                    print(json.dumps(profile(**kwargs, **variant)), flush=True)
             elif args.baseline:
                 sides = {args.baseline: (baseline_root, kwargs),
-                         **{f"current {p}": (baseline.REPO, {**kwargs, "precision": p}) for p in precisions}}
+                         **{f"current {name}": (baseline.REPO, {**kwargs, **v}) for name, v in variants.items()}}
                 p50 = {name: [] for name in sides}
                 for _ in range(args.rounds):
                     for name, (root, kw) in sides.items():
@@ -121,14 +135,20 @@ def main() -> None:
                                   "speedup": {name: round(med[args.baseline] / v, 3) for name, v in med.items()}}),
                       flush=True)
             else:
-                for precision in precisions:
-                    rows.append(measure(**kwargs, precision=precision))
+                for name, variant in variants.items():
+                    rows.append({**measure(**kwargs, **variant), "variant": name})
                     print(json.dumps(rows[-1]), flush=True)
-    for arch, precision in dict.fromkeys((r["arch"], r["precision"]) for r in rows):
-        mine = {r["sampler"]: r["p50_ms"] for r in rows if (r["arch"], r["precision"]) == (arch, precision)}
+    for arch, variant in dict.fromkeys((r["arch"], r["variant"]) for r in rows):
+        mine = {r["sampler"]: r["p50_ms"] for r in rows if (r["arch"], r["variant"]) == (arch, variant)}
         if "ddim-10" in mine:
-            print(json.dumps({"bench": "inference_ratios", "arch": arch, "precision": precision, "baseline": "ddim-10",
+            print(json.dumps({"bench": "inference_ratios", "arch": arch, "variant": variant, "baseline": "ddim-10",
                               "p50_ratio": {s: round(v / mine["ddim-10"], 2) for s, v in mine.items()}}))
+    for arch, sampler in dict.fromkeys((r["arch"], r["sampler"]) for r in rows):
+        mine = {r["variant"]: r["p50_ms"] for r in rows if (r["arch"], r["sampler"]) == (arch, sampler)}
+        if len(mine) > 1:
+            first = next(iter(mine))
+            print(json.dumps({"bench": "inference_variants", "arch": arch, "sampler": sampler, "baseline": first,
+                              "speedup": {v: round(mine[first] / ms, 2) for v, ms in mine.items()}}))
 
 
 if __name__ == "__main__":

@@ -46,7 +46,7 @@ def workspace(encoder: str, denoiser: str, out: str, extra: list[str], image_siz
     ws = TrainDiffusionWorkspace(cfg, output_dir=out)
     fit_synthetic_normalizer(ws.model)
     ws.ema.copy_from(ws.model)
-    ws.distribute()
+    ws.prepare_loss()
     ws.model.train()
     return ws
 

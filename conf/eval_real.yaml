@@ -11,7 +11,7 @@
 defaults:
   - env: sim
   - ballot: sim
-  - /schema/eval/policy@policy        # weights, sampler, precision: diffusion_framework/eval/evaluate.py (EvalPolicyConfig)
+  - /schema/eval/policy@policy        # weights, sampler, precision, compile: diffusion_framework/eval/evaluate.py (EvalPolicyConfig)
   - /schema/eval/rollout@rollout      # time limit, latency, timing, video: diffusion_framework/eval/rollout.py (RolloutConfig)
   - /schema/eval/logging@logging      # wandb (offline | online | disabled), videos: eval/wandb_report.py (EvalLoggingConfig)
   - _self_

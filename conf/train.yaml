@@ -74,6 +74,8 @@ training:
   lr_scheduler: cosine
   grad_clip_norm: 1.0            # null: no clipping
   amp: false                     # bf16 autocast on the training device; on a CPU only with AMX/AVX512-BF16 (bench/train_step.py)
+  channels_last: false           # the encoder's image convolutions in NHWC layout (GPUs' tensor cores; same results)
+  compile: false                 # torch.compile the training step's loss and its backward (same results; compiles at start)
   use_ema: true
   val_every: 1                   # epochs
   val_mse_batches: 1             # batches of val action MSE (predict_action vs. ground truth)

@@ -145,7 +145,9 @@ class TrainDiffusionWorkspace(BaseWorkspace):
         seed_everything(cfg.seed)
         self.device = resolve_device(cfg.training.device, self.dist.local_rank)
         self.model: DiffusionPolicy = hydra.utils.instantiate(cfg.policy).to(self.device)
-        self.loss = PolicyLoss(self.model)  # wrapped by DistributedDataParallel in setup()
+        if cfg.training.channels_last:  # before the EMA copy, which keeps the layout
+            self.model.to(memory_format=torch.channels_last)
+        self.loss = PolicyLoss(self.model)  # wrapped for DDP and torch.compile in setup(): prepare_loss()
         if self.dist.rank:
             seed_everything(cfg.seed + 1_000_003 * self.dist.rank)  # other diffusion noise on every rank
         self.rank_rng_states: list[dict] | None = None
@@ -300,15 +302,18 @@ class TrainDiffusionWorkspace(BaseWorkspace):
         resumed = self._restore_or_start()
         if self.dist.is_main:
             self._record_manifest(resumed)
-        self.distribute()
+        self.prepare_loss()
 
-    def distribute(self) -> None:
-        """Under torchrun, wrap the loss in DistributedDataParallel, which averages the ranks' gradients
-        (setup() does; so does bench/train_step.py --distributed)."""
+    def prepare_loss(self) -> None:
+        """Under torchrun, wrap the loss in DistributedDataParallel, which averages the ranks' gradients;
+        with training.compile, torch.compile it (the forward and, through AOTAutograd, its backward;
+        the first steps compile). setup() does this; so does bench/train_step.py."""
         if self.dist.enabled:
             cuda = self.device.type == "cuda"
             self.loss = torch.nn.parallel.DistributedDataParallel(
                 self.loss, device_ids=[self.device.index] if cuda else None)
+        if self.cfg.training.compile:
+            self.loss = torch.compile(self.loss)
 
     def _restore_or_start(self) -> bool:
         """Resume from latest.ckpt (-> True), else start fresh, from training.init_from if set (-> False)."""

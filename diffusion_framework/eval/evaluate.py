@@ -204,22 +204,27 @@ def optional_timing(rollout: RolloutConfig) -> dict[str, Any]:
 class EvalPolicyConfig:
     """eval_real.yaml's `policy.*`: the EMA weights (else the raw ones), the sampler (ddim | ddpm |
     dpmsolver++ | unipc) and its steps, the precision (bf16: weights in bfloat16, fast on CPUs with
-    AMX; bench/inference.py --precision bf16) and the device."""
+    AMX; bench/inference.py --precision bf16), torch.compile (the same actions, faster after a
+    compile of about a minute per process; bench/inference.py --compile) and the device."""
 
     use_ema: bool = True
     scheduler: str = "ddim"
     num_inference_steps: int = 10
     precision: str = "fp32"
+    compile: bool = False
     device: str = "cpu"
 
 
 def load_for_eval(path: str, pcfg: DictConfig) -> tuple[Any, DictConfig]:
-    """The policy of checkpoint `path` with eval_real.yaml's `policy.*` (weights, sampler, precision, device)."""
+    """The policy of checkpoint `path` with eval_real.yaml's `policy.*` (weights, sampler, precision,
+    compile, device)."""
     from diffusion_framework.policy.loading import load_policy
 
     policy, policy_cfg = load_policy(path, use_ema=bool(pcfg.use_ema), device=str(pcfg.device))
     policy.set_noise_scheduler(str(pcfg.scheduler), int(pcfg.num_inference_steps))
     policy.set_precision(str(pcfg.precision))
+    if pcfg.compile:
+        policy.compile_for_inference()
     return policy, policy_cfg
 
 

@@ -103,6 +103,7 @@ class DiffusionPolicy(nn.Module):
         self.noise_scheduler = noise_scheduler
         self.set_noise_scheduler(inference_scheduler, num_inference_steps)
         self.precision = "fp32"
+        self.compiled = False
 
     @property
     def learning_action_dim(self) -> int:
@@ -232,12 +233,26 @@ class DiffusionPolicy(nn.Module):
         AMX or AVX512-BF16 and on GPUs (bench/inference.py --precision bf16)."""
         if precision not in ("fp32", "bf16"):
             raise ValueError(f"policy precision={precision!r}; expected 'fp32' or 'bf16'")
+        if self.compiled and precision != self.precision:
+            raise ValueError("this policy is compiled with its weights in it; set the precision before compiling")
         if self.precision == "bf16" and precision == "fp32":
             raise ValueError("this policy's weights are bf16 already; load it again for fp32")
         if precision == "bf16":
             self.encoder.to(torch.bfloat16)
             self.denoiser.to(torch.bfloat16)
         self.precision = precision
+
+    def compile_for_inference(self) -> None:
+        """torch.compile the two parts `predict_action` runs, the encoder and the denoiser's step, with
+        the weights frozen into the graphs (inductor's `freezing`, which also pre-packs them for oneDNN
+        on a CPU). The same actions within float tolerance. The first call compiles (about a minute at
+        paper size on a 2-core CPU; inductor caches it for later processes), and a new batch size
+        compiles again. The weights must not change afterwards: compile last, after loading and
+        `set_precision` (eval_real.py policy.compile=true; bench/inference.py --compile)."""
+        options = {"freezing": True}
+        self.encoder.compile(options=options)
+        self.denoiser.denoise = torch.compile(self.denoiser.denoise, options=options)
+        self.compiled = True
 
     @torch.inference_mode()
     def predict_action(self, obs: Mapping, generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
