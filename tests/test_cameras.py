@@ -12,7 +12,8 @@ import pytest
 
 from diffusion_framework.env.cameras.base import crop_to_aspect_and_resize
 from diffusion_framework.env.cameras.opencv_camera import CameraError, OpenCVCamera
-from diffusion_framework.env.cameras.realsense_camera import RealSenseCamera, RealSenseUnavailableError
+from diffusion_framework.common.optional import MissingExtraError
+from diffusion_framework.env.cameras.realsense_camera import RealSenseCamera
 from diffusion_framework.env.cameras.sim_camera import SimCamera
 from helpers_env import ManualTime, sim_world
 
@@ -91,7 +92,7 @@ def test_opencv_camera_names_a_missing_source(tmp_path):
 
 def test_realsense_without_the_package_says_how_to_install(monkeypatch):
     monkeypatch.setitem(sys.modules, "pyrealsense2", None)  # import now fails like a missing package
-    with pytest.raises(RealSenseUnavailableError, match=r"pip install 'diffusion_framework\[realsense\]'"):
+    with pytest.raises(MissingExtraError, match=r"^camera=realsense needs pyrealsense2: pip install -e '\.\[realsense\]'$"):
         RealSenseCamera()
 
 

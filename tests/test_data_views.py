@@ -80,8 +80,7 @@ def test_view_of_a_demonstration_has_no_chunks(eval_dir, tmp_path, rng):
 def test_view_without_rerun_names_the_extra(eval_dir, monkeypatch, capsys):
     monkeypatch.setitem(sys.modules, "rerun", None)  # import rerun -> ImportError
     assert main(["view", str(eval_dir / "rollouts.zarr"), "--episode", "0"]) == 2
-    assert capsys.readouterr().err.strip() == ("error: `view` needs rerun, the `viewer` extra: "
-                                               "pip install -e .[viewer]")
+    assert capsys.readouterr().err.strip() == "error: `view` needs rerun: pip install -e '.[viewer]'"
 
 
 def decoded(path) -> list[np.ndarray]:

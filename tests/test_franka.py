@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 import pytest
 
+from diffusion_framework.common.optional import MissingExtraError
 from diffusion_framework.common.rotation import rotation_distance
 from diffusion_framework.data.replay_buffer import ReplayBuffer
 from diffusion_framework.env import make_env, make_teleop
@@ -41,7 +42,7 @@ def test_a_segment_reaches_its_end_at_its_time_and_holds_it():
 
 def test_without_franky_the_error_says_what_to_install(monkeypatch):
     monkeypatch.setitem(sys.modules, "franky", None)
-    with pytest.raises(ImportError, match=r"pip install '\.\[franka\]'"):
+    with pytest.raises(MissingExtraError, match=r"^robot=franka needs franky: pip install -e '\.\[franka\]'$"):
         FrankaRobot(host="127.0.0.1").connect()
 
 

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from hydra.utils import instantiate
 
+from diffusion_framework.common.optional import MissingExtraError
 from diffusion_framework.common.rotation import rotation_distance
 from diffusion_framework.env.robots.base import GripperPWM, RobotState
 from diffusion_framework.env.teleop.base import TeleopEvent
@@ -161,8 +162,7 @@ def test_no_device_or_no_package_is_one_clear_line(monkeypatch, spacemouse):
     with pytest.raises(RuntimeError, match="cannot open the SpaceMouse .*No connected or supported devices"):
         spacemouse()
     monkeypatch.setitem(sys.modules, "pyspacemouse", None)
-    with pytest.raises(RuntimeError, match=r"^teleop=spacemouse needs the pyspacemouse package .*"
-                                           r"pip install '\.\[spacemouse\]'$"):
+    with pytest.raises(MissingExtraError, match=r"^teleop=spacemouse needs pyspacemouse: pip install -e '\.\[spacemouse\]'$"):
         spacemouse()
 
 

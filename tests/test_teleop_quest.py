@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from hydra.utils import instantiate
 
+from diffusion_framework.common.optional import MissingExtraError
 from diffusion_framework.common.rotation import matrix_to_rotvec, rotation_distance, rotvec_to_matrix
 from diffusion_framework.configs import CONF_DIR, compose_config
 from diffusion_framework.data.replay_buffer import ReplayBuffer
@@ -229,7 +230,7 @@ def test_a_missing_apk_or_adbutils_says_what_to_install(fake_adb, monkeypatch):
     with pytest.raises(RuntimeError, match="adb install teleop-debug.apk .*rail-berkeley/oculus_reader"):
         teleop("adb").start()
     monkeypatch.setitem(sys.modules, "adbutils", None)
-    with pytest.raises(RuntimeError, match=r"needs adbutils: pip install '\.\[quest\]'"):
+    with pytest.raises(MissingExtraError, match=r"^teleop=quest source=adb needs adbutils: pip install -e '\.\[quest\]'$"):
         teleop("adb").start()
 
 

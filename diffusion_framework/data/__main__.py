@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from diffusion_framework.common.optional import MissingExtraError
 from diffusion_framework.data import video, view
 from diffusion_framework.data.episodes import EpisodeViewError
 from diffusion_framework.data.interop.cli import add_interop_commands
@@ -131,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
     if "run" in args:  # a command of its own module; bad input is one line on stderr and exit status 2
         try:
             return args.run(args)
-        except (ReplayBufferError, EpisodeViewError, InteropError, IndexError) as exc:
+        except (ReplayBufferError, EpisodeViewError, InteropError, MissingExtraError, IndexError) as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 2
     try:

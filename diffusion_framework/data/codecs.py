@@ -24,6 +24,8 @@ from zarr.abc.codec import ArrayBytesCodec
 from zarr.core.common import parse_named_configuration
 from zarr.registry import register_codec
 
+from diffusion_framework.common.optional import require
+
 if TYPE_CHECKING:
     from typing import Self
 
@@ -35,11 +37,7 @@ _CODEC_NAME = "diffusion_framework.image"
 
 
 def _imagecodecs() -> Any:
-    try:
-        import imagecodecs
-    except ImportError as exc:  # pragma: no cover - imagecodecs is in the `codecs` extra
-        raise ImportError("JPEG-XL / JPEG 2000 need imagecodecs: pip install -e '.[codecs]'") from exc
-    return imagecodecs
+    return require("imagecodecs", "codecs", "JPEG-XL / JPEG 2000")
 
 
 def _image_functions(fmt: str) -> tuple[Callable[[np.ndarray], bytes], Callable[[bytes], np.ndarray]]:

@@ -5,18 +5,18 @@ episode's row) and `time` (its timestamps). For an evaluation trial (an eval dir
 the action chunks the policy predicted are drawn too, one line per chunk beside the executed
 action (`action/<name>/chunk_<k>`), from the trial's action log (trials/.../actions.npz).
 Without --save the rerun viewer is spawned; with it the recording is written to an .rrd file
-(open it later with `rerun ep.rrd`). Needs the `viewer` extra: pip install -e .[viewer]
+(open it later with `rerun ep.rrd`). Needs the `viewer` extra: pip install -e '.[viewer]'
 """
 from __future__ import annotations
 
 import argparse
 import json
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from diffusion_framework.common.optional import require
 from diffusion_framework.data.episodes import ACTION_NAMES, POSE_NAMES, Episode, cameras_of, read_episode
 from diffusion_framework.eval.recording import ACTION_LOG
 
@@ -106,11 +106,7 @@ def add_command(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
-        import rerun  # noqa: F401
-    except ImportError:
-        print("error: `view` needs rerun, the `viewer` extra: pip install -e .[viewer]", file=sys.stderr)
-        return 2
+    require("rerun", "viewer", "`view`")  # a MissingExtraError is one line on stderr (see __main__)
     record_episode(args.buffer, args.episode, args.save)
     if args.save is not None:
         print(f"wrote {args.save} (open it with: rerun {args.save})")

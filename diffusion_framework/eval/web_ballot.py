@@ -34,6 +34,7 @@ from importlib import resources
 from typing import Any, Mapping, Sequence, TextIO
 from urllib.parse import parse_qs, quote, urlsplit
 
+from diffusion_framework.common.optional import optional
 from diffusion_framework.eval.ballot import TrialForVote
 from diffusion_framework.eval.votes import VoteStore, VoteStoreError
 
@@ -181,10 +182,7 @@ class WebBallot:
 
     def print_links(self) -> None:
         """Each evaluator's link, with its QR code in the terminal when segno is installed."""
-        try:
-            import segno
-        except ImportError:
-            segno = None
+        segno = optional("segno")
         self.out.write("\nballot=web: each evaluator opens their own link (keep it to yourself):\n")
         for evaluator, url in self.links.items():
             self.out.write(f"  {evaluator}: {url}\n")

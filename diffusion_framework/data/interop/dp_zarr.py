@@ -17,6 +17,7 @@ import zarr
 from zarr.core.sync import sync
 from zarr.storage import LocalStore, ZipStore
 
+from diffusion_framework.common.optional import optional
 from diffusion_framework.data.contract import POSE_DIM
 from diffusion_framework.data.interop import keymap
 from diffusion_framework.data.interop.errors import InteropError
@@ -39,11 +40,9 @@ LOWDIM_CHUNK_ROWS = 4096
 
 
 def _register_image_codecs() -> None:
-    try:
-        import imagecodecs.numcodecs
-    except ImportError:  # pragma: no cover - imagecodecs is in the `codecs` extra
-        return            # plain (blosc) stores still read; JPEG ones fail naming the codec
-    imagecodecs.numcodecs.register_codecs(verbose=False)
+    codecs = optional("imagecodecs.numcodecs")  # the `codecs` extra
+    if codecs is not None:  # else plain (blosc) stores still read; JPEG ones fail naming the codec
+        codecs.register_codecs(verbose=False)
 
 
 def open_dp_root(path: str | os.PathLike) -> zarr.Group:

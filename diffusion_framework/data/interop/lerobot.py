@@ -22,6 +22,8 @@ from __future__ import annotations
 
 from typing import Any
 
+from diffusion_framework.common.optional import require
+
 CODEBASE_VERSION = "v3.0"
 CHUNKS_SIZE = 1000
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
@@ -38,10 +40,6 @@ EXTRA_META = "extra_meta"
 
 
 def pyarrow_module() -> Any:
-    """pyarrow with its parquet submodule; a clear ImportError naming the extra if missing."""
-    try:
-        import pyarrow
-        import pyarrow.parquet  # noqa: F401 - the submodule the callers use
-    except ImportError as exc:  # pragma: no cover - pyarrow is in the `lerobot` extra
-        raise ImportError("LeRobot datasets need pyarrow: pip install -e '.[lerobot]'") from exc
-    return pyarrow
+    """pyarrow with its parquet submodule (which the callers use); a MissingExtraError if missing."""
+    require("pyarrow.parquet", "lerobot", "LeRobot datasets")
+    return require("pyarrow", "lerobot", "LeRobot datasets")

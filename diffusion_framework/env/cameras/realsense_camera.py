@@ -1,4 +1,4 @@
-"""Intel RealSense colour stream through pyrealsense2 (optional extra: `pip install .[realsense]`)."""
+"""Intel RealSense colour stream through pyrealsense2 (optional extra: `pip install -e '.[realsense]'`)."""
 from __future__ import annotations
 
 import logging
@@ -7,25 +7,12 @@ import threading
 import numpy as np
 
 from diffusion_framework.common.clock import Clock, WallClock
+from diffusion_framework.common.optional import require
 from diffusion_framework.data.contract import GLOBAL_CAMERA, WRIST_CAMERA
 from diffusion_framework.env.cameras.base import Camera, Frame, crop_to_aspect_and_resize
 from diffusion_framework.env.cameras.opencv_camera import CameraError
 
 log = logging.getLogger(__name__)
-
-
-class RealSenseUnavailableError(ImportError):
-    pass
-
-
-def _import_pyrealsense2():
-    try:
-        import pyrealsense2 as rs  # noqa: PLC0415 - optional dependency
-    except ImportError as err:
-        raise RealSenseUnavailableError(
-            "RealSenseCamera needs the optional package pyrealsense2; install it with "
-            "`pip install 'diffusion_framework[realsense]'` or use camera=opencv") from err
-    return rs
 
 
 class RealSenseCamera(Camera):
@@ -38,7 +25,7 @@ class RealSenseCamera(Camera):
 
     def __init__(self, serial: str | None = None, resolution=(96, 96), stream_size=(480, 640), fps: int = 30,
                  latency_s: float = 0.0, clock: Clock | None = None, timeout_s: float = 2.0):
-        self._rs = _import_pyrealsense2()
+        self._rs = require("pyrealsense2", "realsense", "camera=realsense")
         self.serial = serial
         self.resolution = (int(resolution[0]), int(resolution[1]))
         self.stream_size = stream_size

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from diffusion_framework.common.optional import require
 from diffusion_framework.common.rotation import quat_to_rotvec, rotvec_to_quat
 from diffusion_framework.data.contract import POSITION, ROTATION
 from diffusion_framework.env.robots.base import GripperPWM, Robot, RobotState
@@ -59,14 +60,6 @@ class FrankaError(RuntimeError):
     """The arm is unreachable, or its controller stopped (a reflex); the message is one line."""
 
 
-def _import_franky():
-    try:
-        import franky  # noqa: PLC0415 - an optional extra
-    except ImportError:
-        raise ImportError("robot=franka needs franky-control: pip install '.[franka]'") from None
-    return franky
-
-
 def affine_to_pose(affine) -> np.ndarray:
     """A franky Affine -> x y z + rotation vector."""
     x, y, z, w = np.asarray(affine.quaternion, float).ravel()
@@ -100,7 +93,7 @@ class FrankaRobot(Robot):
         return FrankaError(f"franka {self.host}: {what} ({type(err).__name__}: {' '.join(str(err).split())})")
 
     def connect(self) -> None:
-        franky, cfg = _import_franky(), self.config
+        franky, cfg = require("franky", "franka", "robot=franka"), self.config
         self._franky = franky
         realtime = franky.RealtimeConfig.Enforce if cfg.realtime_kernel else franky.RealtimeConfig.Ignore
         try:

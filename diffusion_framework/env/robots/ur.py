@@ -23,6 +23,7 @@ from typing import Optional
 import numpy as np
 from omegaconf import MISSING
 
+from diffusion_framework.common.optional import require
 from diffusion_framework.env.robots.base import GripperPWM, Robot, RobotState, finite_command
 from diffusion_framework.env.robots.segment import Segment
 
@@ -52,12 +53,9 @@ class URRobot(Robot):
     def connect(self) -> None:
         if self._control is not None:
             return
-        try:
-            import rtde_control  # noqa: PLC0415 - optional extra
-            import rtde_io  # noqa: PLC0415
-            import rtde_receive  # noqa: PLC0415
-        except ImportError:
-            raise RuntimeError("robot=ur needs the ur-rtde package: pip install '.[ur]'") from None
+        rtde_control = require("rtde_control", "ur", "robot=ur")
+        rtde_io = require("rtde_io", "ur", "robot=ur")
+        rtde_receive = require("rtde_receive", "ur", "robot=ur")
         try:
             self._receive = rtde_receive.RTDEReceiveInterface(self.host)
             self._control = rtde_control.RTDEControlInterface(self.host, self.servo_hz)

@@ -26,6 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from diffusion_framework.common.optional import require
+
 TAG = "wE9ryARX"
 APK_PACKAGE = "com.rail.oculus.teleop"
 APK_ACTIVITY = f"{APK_PACKAGE}/{APK_PACKAGE}.MainActivity"
@@ -150,10 +152,7 @@ def _adb_device(adbutils, serial: str | None, address: str | None):
 def open_adb(serial: str | None, address: str | None):
     """The live logcat stream of the Quest (`serial`, the only device, or `address` ip:port over Wi-Fi),
     with the oculus_reader app started."""
-    try:
-        import adbutils  # noqa: PLC0415 - optional: teleop=quest source=adb only
-    except ImportError:
-        raise RuntimeError("teleop=quest source=adb needs adbutils: pip install '.[quest]'") from None
+    adbutils = require("adbutils", "quest", "teleop=quest source=adb")
     try:
         device = _adb_device(adbutils, serial, address)
         if APK_PACKAGE not in device.shell(f"pm list packages {APK_PACKAGE}"):

@@ -20,6 +20,7 @@ from typing import List, Optional
 
 import numpy as np
 
+from diffusion_framework.common.optional import MissingExtraError, require
 from diffusion_framework.common.rotation import matrix_to_rotvec, rotvec_to_matrix
 from diffusion_framework.data.contract import POSITION, ROTATION
 from diffusion_framework.env.robots.base import GripperPWM, RobotState
@@ -28,7 +29,6 @@ from diffusion_framework.env.teleop.base import Teleop, TeleopCommand, TeleopEve
 log = logging.getLogger(__name__)
 
 AXES = ("x", "y", "z", "roll", "pitch", "yaw")  # pyspacemouse's state fields, right-handed z-up frame
-INSTALL_HINT = "teleop=spacemouse needs the pyspacemouse package (and hidapi): pip install '.[spacemouse]'"
 
 
 @dataclass(frozen=True)
@@ -41,9 +41,10 @@ class ButtonEdge:
 def open_spacemouse(device: str | None):
     """pyspacemouse's device (non-blocking reads, right-handed z-up axes), or one clear line why not."""
     try:
-        import pyspacemouse  # noqa: PLC0415 - optional extra
-    except (ImportError, OSError):  # OSError: easyhid found no hidapi library to load
-        raise RuntimeError(INSTALL_HINT) from None
+        pyspacemouse = require("pyspacemouse", "spacemouse", "teleop=spacemouse")
+    except OSError as err:  # easyhid found no hidapi library to load
+        raise MissingExtraError(f"teleop=spacemouse needs the hidapi library ({err}): "
+                                "pip install -e '.[spacemouse]'") from None
     try:
         return pyspacemouse.open(device=device, nonblocking=True, axis_convention=pyspacemouse.AxisConvention.HID_Z_UP)
     except Exception as err:  # noqa: BLE001 - pyspacemouse raises RuntimeError/ValueError/OSError
