@@ -1,14 +1,18 @@
 """Shared setup of the policy benchmarks: the four Table I architectures on synthetic inputs."""
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
 import torch
+from hydra import compose, initialize_config_dir
 from omegaconf import DictConfig, OmegaConf
 
-from diffusion_framework.configs import compose_config
-from diffusion_framework.data.contract import ACTION_DIM, CAMERA_KEYS, POSE, PWM
+try:
+    from diffusion_framework.data.contract import ACTION_DIM, CAMERA_KEYS, POSE, PWM
+except ModuleNotFoundError:  # a revision before the data contract (bench/baseline.py): the same values
+    ACTION_DIM, CAMERA_KEYS, POSE, PWM = 7, ("camera_0", "camera_1"), slice(0, 6), 6
 
 TABLE1 = [("resnet18", "unet"), ("resnet18", "transformer"), ("resnet34", "transformer"),
           ("fpn_resnet34", "transformer")]
@@ -26,7 +30,12 @@ def compose_arch(encoder: str, denoiser: str, extra: list[str] = (), image_size:
     overrides = [f"encoder={encoder}", f"denoiser={denoiser}", f"task.image_size=[{image_size},{image_size}]",
                  f"horizon={HORIZON}", f"n_obs_steps={n_obs_steps}", "training.device=cpu",
                  "logging.mode=disabled", *extra]
-    return compose_config("train", overrides)
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # this revision's tree (bench/baseline.py)
+    if os.path.isfile(os.path.join(root, "diffusion_framework", "configs.py")):
+        from diffusion_framework.configs import compose_config
+        return compose_config("train", overrides)
+    with initialize_config_dir(config_dir=os.path.join(root, "conf"), version_base="1.3"):  # before typed configs
+        return compose(config_name="train", overrides=overrides)
 
 
 def synthetic_raw(n: int, rng: np.random.Generator) -> np.ndarray:

@@ -4,6 +4,7 @@
     python bench/train_step.py --demo                          # the README demo's step (experiment=cpu_demo)
     python bench/train_step.py --baseline 1fa1308 [--rounds 2] # beside another revision's code, as a ratio
     python bench/train_step.py --compare training.amp=true     # beside a config change (bf16 autocast), as a ratio
+    python bench/train_step.py --compare "training.amp=true training.compile=true"  # several overrides in one side
     python bench/train_step.py --profile                       # milliseconds per part of one step
     python bench/train_step.py --distributed [--demo]          # 1 and 2 training processes (gloo), as a ratio
 
@@ -46,7 +47,8 @@ def workspace(encoder: str, denoiser: str, out: str, extra: list[str], image_siz
     ws = TrainDiffusionWorkspace(cfg, output_dir=out)
     fit_synthetic_normalizer(ws.model)
     ws.ema.copy_from(ws.model)
-    ws.prepare_loss()
+    if hasattr(ws, "dist"):  # revisions before distributed training (--baseline) train in one process, eagerly
+        ws.prepare_loss()
     ws.model.train()
     return ws
 
@@ -57,7 +59,8 @@ def measure(encoder: str, denoiser: str, batch_size: int, steps: int, extra: lis
     processes, this one's share of the global `batch_size`."""
     with tempfile.TemporaryDirectory() as out:
         ws = workspace(encoder, denoiser, out, list(extra), image_size, n_obs_steps)
-        batch = synthetic_batch(batch_size // ws.dist.world_size, seed=ws.dist.rank, image_size=image_size,
+        rank, world_size = (ws.dist.rank, ws.dist.world_size) if hasattr(ws, "dist") else (0, 1)
+        batch = synthetic_batch(batch_size // world_size, seed=rank, image_size=image_size,
                                 n_obs_steps=ws.cfg.n_obs_steps)
         ws.train_step(batch)  # warm-up
         times = []
@@ -66,7 +69,8 @@ def measure(encoder: str, denoiser: str, batch_size: int, steps: int, extra: lis
             ws.train_step(batch)
             times.append(time.perf_counter() - start)
         n_params = sum(p.numel() for p in ws.model.parameters())
-        ws.dist.close()
+        if world_size > 1:
+            ws.dist.close()
     step_s = sorted(times)[len(times) // 2]
     return {"bench": "train_step", "arch": arch_name(encoder, denoiser), "overrides": list(extra), "batch": batch_size,
             "median_step_s": round(step_s, 3), "samples_per_s": round(batch_size / step_s, 2),
@@ -139,7 +143,8 @@ def main() -> None:
     parser.add_argument("--demo", action="store_true", help="the cpu_demo step instead of the paper-size one")
     parser.add_argument("--baseline", metavar="REV", help="also measure git revision REV's code, alternately")
     parser.add_argument("--compare", metavar="OVERRIDE", action="append", default=[],
-                        help="also measure with this config override (repeatable), alternately")
+                        help="also measure with this config override (or several, space-separated; repeatable), "
+                             "alternately")
     parser.add_argument("--rounds", type=int, default=2, help="alternating rounds of --baseline/--compare")
     parser.add_argument("--profile", action="store_true", help="milliseconds per part of a step")
     parser.add_argument("--distributed", action="store_true",
@@ -177,7 +182,7 @@ def main() -> None:
         sides = {args.baseline: (baseline_root, kwargs)} if args.baseline else {}
         sides["current"] = (baseline.REPO, kwargs)
         for override in args.compare:
-            sides[override] = (baseline.REPO, {**kwargs, "extra": [*setting["extra"], override]})
+            sides[override] = (baseline.REPO, {**kwargs, "extra": [*setting["extra"], *override.split()]})
         runs = {name: [] for name in sides}
         for _ in range(args.rounds):
             for name, (root, kw) in sides.items():

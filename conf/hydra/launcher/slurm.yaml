@@ -1,4 +1,4 @@
-# `python train.py -m` sweeps as a SLURM job array (hydra-submitit-launcher: pip install -e .[slurm]).
+# `python train.py -m` sweeps as a SLURM job array (hydra-submitit-launcher: pip install -e '.[slurm]').
 #   python train.py -m hydra/launcher=slurm hydra.launcher.partition=gpu encoder=resnet18,fpn_resnet34 denoiser=unet,transformer
 #   python train.py -m hydra/launcher=slurm hydra.launcher.partition=gpu hydra.launcher.timeout_min=240 seed=0,1,2
 # Each job trains in <sweep dir>/<task>/<encoder>-<denoiser>/<job number>, with training.resume=true
