@@ -56,15 +56,13 @@ def read(path) -> str:
         return f.read()
 
 
-@pytest.mark.xfail(strict=False, reason="known flake: in two full-suite runs on a clean clone a submitit local job of "
-                   "the first sweep exited without any output (UncompletedJobError); the test passes run alone and "
-                   "in the helper's runs; cause not found yet")
 def test_a_sweeps_jobs_keep_their_own_run_dirs_and_the_same_command_resumes_them(buffer, tmp_path):
     sweep = tmp_path / "sweep"
     command = sweep_command(sweep, buffer, "seed=0,1")
     finish(start(command))
     # The sweep dir asked for, and nothing timestamped in it: a run dir per job, by job number.
     assert sorted(os.listdir(sweep)) == [".submitit", "multirun.yaml", "pick_place"]
+    assert len(glob.glob(str(sweep / ".submitit" / "*_0_result.pkl"))) == 2  # submitit's files, by job id
     runs = sweep / "pick_place" / "resnet18-unet"
     assert sorted(os.listdir(runs)) == ["0", "1"]
     for num, seed in ((0, 0), (1, 1)):
@@ -83,6 +81,35 @@ def test_a_sweeps_jobs_keep_their_own_run_dirs_and_the_same_command_resumes_them
         assert logged_epochs(run) == [1, 2]
 
 
+def test_a_local_job_runs_when_its_controller_starts_before_the_launcher_has_made_its_files(tmp_path, monkeypatch):
+    """The race behind a flake of the sweep test in full test runs: submitit's local executor starts a
+    job's controller, and only then (it needs the controller's pid, the job id) moves the job's pickle
+    in, making the job's folder where the folder is per job (.submitit/%j/); the controller opens the
+    job's logs at once. Here the launcher is made slow at that point, as a busy machine makes it."""
+    import submitit
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+    from submitit.local import local
+
+    from diffusion_framework.configs import CONF_DIR
+
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = compose(config_name="train", return_hydra_config=True,
+                      overrides=["hydra/launcher=slurm_local", f"hydra.sweep.dir={tmp_path / 'sweep'}"])
+    folder = OmegaConf.select(cfg, "hydra.launcher.submitit_folder")
+    start_controller = local.start_controller
+
+    def slow_launcher(*args, **kwargs):
+        controller = start_controller(*args, **kwargs)
+        time.sleep(3)  # long enough for the controller to start and open its logs
+        return controller
+
+    monkeypatch.setattr(local, "start_controller", slow_launcher)
+    executor = submitit.LocalExecutor(folder=folder)
+    executor.update_parameters(timeout_min=1)
+    assert executor.submit(pow, 2, 5).result() == 32
+
+
 def task_pid(controller_pid: int) -> int:
     """The training process that submitit's local controller (its pid is the job id) runs."""
     with open(f"/proc/{controller_pid}/task/{controller_pid}/children") as f:
@@ -99,13 +126,14 @@ def test_a_job_submitit_requeues_comes_back_in_its_run_dir_and_resumes(buffer, t
     while not (run / "checkpoints" / "latest.ckpt").exists():  # epoch 1 is done
         assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()[0][-4000:]
         time.sleep(0.1)
-    (job_dir,) = glob.glob(str(sweep / ".submitit" / "[0-9]*"))
+    (submitted,) = glob.glob(str(sweep / ".submitit" / "*_submitted.pkl"))
+    job_id = os.path.basename(submitted).split("_")[0]
     # What submitit's controller sends a job ahead of its time limit, and SLURM ahead of a
     # preemption: submitit's handler pickles the launcher's checkpoint() and requeues the job.
-    os.kill(task_pid(int(os.path.basename(job_dir))), LocalJobEnvironment._usr_sig())
+    os.kill(task_pid(int(job_id)), LocalJobEnvironment._usr_sig())
     finish(proc)
 
-    submitit_log = read(glob.glob(os.path.join(job_dir, "*_0_log.out"))[0])
+    submitit_log = read(sweep / ".submitit" / f"{job_id}_0_log.out")
     assert "this job is preempted" in submitit_log and "Requeued job" in submitit_log
     assert os.listdir(run.parent) == ["0"]  # the requeued job came back to its run dir
     log = read(run / "train.log")
