@@ -10,11 +10,13 @@ their (often tiny) ranges to [-1, 1], as Diffusion Policy does.
 """
 from __future__ import annotations
 
+import functools
 import inspect
 from collections.abc import Callable, Mapping
 
 import numpy as np
 import torch
+import torch._inductor.config as inductor_config
 import torch.nn.functional as F
 from diffusers import DDIMScheduler, DDPMScheduler, DPMSolverMultistepScheduler, UniPCMultistepScheduler
 from torch import nn
@@ -32,6 +34,19 @@ SCHEDULERS = {"ddpm": DDPMScheduler, "ddim": DDIMScheduler, "dpmsolver++": DPMSo
 POSE_9D = slice(0, 9)  # of the 10-D learning pose: xyz, 6-D rotation, PWM
 ROTATION_6D_DIMS = slice(POSITION.stop, POSE_9D.stop)
 LEARNING_DIM = POSE_9D.stop + 1  # then the PWM
+
+
+def compiled_frozen(fn: Callable) -> Callable:
+    """`fn` torch.compile'd, compiling (on its first calls) with inductor's `freezing` on: a config
+    patch around each call, as inductor reads it when it compiles (torch.compile's
+    `options={"freezing": True}` measured no faster than no freezing at all in bench/inference.py)."""
+    compiled = torch.compile(fn)
+
+    @functools.wraps(fn)
+    def call(*args, **kwargs):
+        with inductor_config.patch(freezing=True):
+            return compiled(*args, **kwargs)
+    return call
 
 
 def pose_pwm_to_learning(x: torch.Tensor) -> torch.Tensor:
@@ -245,13 +260,12 @@ class DiffusionPolicy(nn.Module):
     def compile_for_inference(self) -> None:
         """torch.compile the two parts `predict_action` runs, the encoder and the denoiser's step, with
         the weights frozen into the graphs (inductor's `freezing`, which also pre-packs them for oneDNN
-        on a CPU). The same actions within float tolerance. The first call compiles (about a minute at
-        paper size on a 2-core CPU; inductor caches it for later processes), and a new batch size
-        compiles again. The weights must not change afterwards: compile last, after loading and
-        `set_precision` (eval_real.py policy.compile=true; bench/inference.py --compile)."""
-        options = {"freezing": True}
-        self.encoder.compile(options=options)
-        self.denoiser.denoise = torch.compile(self.denoiser.denoise, options=options)
+        on a CPU). The same actions within float tolerance. The first call compiles (10-60 s at paper
+        size on a 2-core CPU), and a new batch size compiles again. The weights must not change
+        afterwards: compile last, after loading and `set_precision` (eval_real.py policy.compile=true;
+        bench/inference.py --compile). The state dict keeps its keys."""
+        self.encoder.forward = compiled_frozen(self.encoder.forward)
+        self.denoiser.denoise = compiled_frozen(self.denoiser.denoise)
         self.compiled = True
 
     @torch.inference_mode()
