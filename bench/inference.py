@@ -140,7 +140,7 @@ def main() -> None:
                     print(json.dumps(rows[-1]), flush=True)
     for arch, variant in dict.fromkeys((r["arch"], r["variant"]) for r in rows):
         mine = {r["sampler"]: r["p50_ms"] for r in rows if (r["arch"], r["variant"]) == (arch, variant)}
-        if "ddim-10" in mine:
+        if "ddim-10" in mine and len(mine) > 1:
             print(json.dumps({"bench": "inference_ratios", "arch": arch, "variant": variant, "baseline": "ddim-10",
                               "p50_ratio": {s: round(v / mine["ddim-10"], 2) for s, v in mine.items()}}))
     for arch, sampler in dict.fromkeys((r["arch"], r["sampler"]) for r in rows):
