@@ -205,7 +205,7 @@ class EvalPolicyConfig:
     """eval_real.yaml's `policy.*`: the EMA weights (else the raw ones), the sampler (ddim | ddpm |
     dpmsolver++ | unipc) and its steps, the precision (bf16: weights in bfloat16, fast on CPUs with
     AMX; bench/inference.py --precision bf16), torch.compile (the same actions, faster after a
-    compile of about a minute per process; bench/inference.py --compile) and the device."""
+    compile of 20-40 s per process and checkpoint at paper size; bench/inference.py --compile) and the device."""
 
     use_ema: bool = True
     scheduler: str = "ddim"

@@ -260,7 +260,7 @@ class DiffusionPolicy(nn.Module):
     def compile_for_inference(self) -> None:
         """torch.compile the two parts `predict_action` runs, the encoder and the denoiser's step, with
         the weights frozen into the graphs (inductor's `freezing`, which also pre-packs them for oneDNN
-        on a CPU). The same actions within float tolerance. The first call compiles (10-60 s at paper
+        on a CPU). The same actions within float tolerance. The first call compiles (20-40 s at paper
         size on a 2-core CPU), and a new batch size compiles again. The weights must not change
         afterwards: compile last, after loading and `set_precision` (eval_real.py policy.compile=true;
         bench/inference.py --compile). The state dict keeps its keys."""
