@@ -16,7 +16,8 @@ def test_an_installed_module_is_returned():
 
 
 def test_a_missing_module_names_the_feature_the_package_and_the_extra(monkeypatch):
-    monkeypatch.setitem(sys.modules, "pyarrow", None)  # import pyarrow -> ImportError
+    for name in ("pyarrow", "pyarrow.parquet"):  # import -> ImportError, even where an earlier test imported them
+        monkeypatch.setitem(sys.modules, name, None)
     with pytest.raises(MissingExtraError) as err:
         require("pyarrow.parquet", "lerobot", "LeRobot datasets")
     assert str(err.value) == "LeRobot datasets needs pyarrow: pip install -e '.[lerobot]'"
