@@ -59,7 +59,8 @@ def measure(encoder: str, denoiser: str, batch_size: int, steps: int, extra: lis
     processes, this one's share of the global `batch_size`."""
     with tempfile.TemporaryDirectory() as out:
         ws = workspace(encoder, denoiser, out, list(extra), image_size, n_obs_steps)
-        rank, world_size = (ws.dist.rank, ws.dist.world_size) if hasattr(ws, "dist") else (0, 1)
+        dist = getattr(ws, "dist", None)  # None: a revision before distributed training (--baseline)
+        rank, world_size = (dist.rank, dist.world_size) if dist is not None else (0, 1)
         batch = synthetic_batch(batch_size // world_size, seed=rank, image_size=image_size,
                                 n_obs_steps=ws.cfg.n_obs_steps)
         ws.train_step(batch)  # warm-up
@@ -69,8 +70,8 @@ def measure(encoder: str, denoiser: str, batch_size: int, steps: int, extra: lis
             ws.train_step(batch)
             times.append(time.perf_counter() - start)
         n_params = sum(p.numel() for p in ws.model.parameters())
-        if world_size > 1:
-            ws.dist.close()
+        if dist is not None:
+            dist.close()
     step_s = sorted(times)[len(times) // 2]
     return {"bench": "train_step", "arch": arch_name(encoder, denoiser), "overrides": list(extra), "batch": batch_size,
             "median_step_s": round(step_s, 3), "samples_per_s": round(batch_size / step_s, 2),

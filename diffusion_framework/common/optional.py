@@ -11,6 +11,11 @@ class MissingExtraError(ImportError):
     install its extra."""
 
 
+def install_command(extra: str) -> str:
+    """How to install one of pyproject.toml's extras into this checkout."""
+    return f"pip install -e '.[{extra}]'"
+
+
 def require(module: str, extra: str, feature: str) -> ModuleType:
     """`import module` (dotted names too), or a MissingExtraError: "<feature> needs <package>:
     pip install -e '.[<extra>]'"."""
@@ -18,7 +23,7 @@ def require(module: str, extra: str, feature: str) -> ModuleType:
         return importlib.import_module(module)
     except ImportError as err:  # kept as the cause: a package present but broken says why
         package = module.partition(".")[0]
-        raise MissingExtraError(f"{feature} needs {package}: pip install -e '.[{extra}]'", name=package) from err
+        raise MissingExtraError(f"{feature} needs {package}: {install_command(extra)}", name=package) from err
 
 
 def optional(module: str) -> ModuleType | None:

@@ -20,7 +20,7 @@ from typing import List, Optional
 
 import numpy as np
 
-from diffusion_framework.common.optional import MissingExtraError, require
+from diffusion_framework.common.optional import MissingExtraError, install_command, require
 from diffusion_framework.common.rotation import matrix_to_rotvec, rotvec_to_matrix
 from diffusion_framework.data.contract import POSITION, ROTATION
 from diffusion_framework.env.robots.base import GripperPWM, RobotState
@@ -44,7 +44,7 @@ def open_spacemouse(device: str | None):
         pyspacemouse = require("pyspacemouse", "spacemouse", "teleop=spacemouse")
     except OSError as err:  # easyhid found no hidapi library to load
         raise MissingExtraError(f"teleop=spacemouse needs the hidapi library ({err}): "
-                                "pip install -e '.[spacemouse]'") from None
+                                f"{install_command('spacemouse')}") from None
     try:
         return pyspacemouse.open(device=device, nonblocking=True, axis_convention=pyspacemouse.AxisConvention.HID_Z_UP)
     except Exception as err:  # noqa: BLE001 - pyspacemouse raises RuntimeError/ValueError/OSError

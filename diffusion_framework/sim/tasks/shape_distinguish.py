@@ -36,6 +36,7 @@ class ShapeDistinguish(Task):
         ObjectSpec("card_rectangle", "box", (0.04, 0.018, 0.002), INK, mass=0.02),
         ObjectSpec("plate", "cylinder", (0.07, 0.004), (0.96, 0.96, 0.94, 1.0), mass=0.3),
     )
+    _shown: str | None = None  # the episode's card, set by initial_poses
 
     def sample_layout(self, rng: np.random.Generator):
         shown = SHAPES[int(rng.integers(len(SHAPES)))]
@@ -61,10 +62,9 @@ class ShapeDistinguish(Task):
 
     def shown_shape(self) -> str:
         """The shape on the card of the episode's case (set when the episode's poses are drawn)."""
-        shown = getattr(self, "_shown", None)
-        if shown is None:
+        if self._shown is None:
             raise RuntimeError("shape_distinguish: no episode yet (reset the world to a case first)")
-        return shown
+        return self._shown
 
     def steps_in(self, sim) -> tuple[PlaceStep, ...]:
         return (PlaceStep(MATCH[self.shown_shape()], "plate"),)
