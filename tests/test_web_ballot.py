@@ -317,7 +317,7 @@ def test_links_persist_with_qr_codes_and_the_config_builds_the_ballot(tmp_path, 
     with open_store(tmp_path) as store, ballot_session(web_ballot(out), store) as served:
         again = served.links
     assert [u.split("token=")[1] for u in again.values()] == [u.split("token=")[1] for u in first.values()]
-    assert "QR codes of the links need segno: pip install -e .[web]" in out.getvalue() and "▄" not in out.getvalue()
+    assert "QR codes of the links need segno: pip install -e '.[web]'" in out.getvalue() and "▄" not in out.getvalue()
     with pytest.raises(ValueError, match="port must be 0 .* got 70000"):
         WebBallot(PANEL, host="127.0.0.1", port=70000, link_host=None, poll_interval_s=1, show_video=True)
 

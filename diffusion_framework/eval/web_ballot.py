@@ -34,7 +34,7 @@ from importlib import resources
 from typing import Any, Mapping, Sequence, TextIO
 from urllib.parse import parse_qs, quote, urlsplit
 
-from diffusion_framework.common.optional import optional
+from diffusion_framework.common.optional import install_command, optional
 from diffusion_framework.eval.ballot import TrialForVote
 from diffusion_framework.eval.votes import VoteStore, VoteStoreError
 
@@ -189,7 +189,7 @@ class WebBallot:
             if segno is not None:
                 segno.make(url).terminal(out=self.out, compact=True)
         if segno is None:
-            self.out.write("QR codes of the links need segno: pip install -e .[web]\n")
+            self.out.write(f"QR codes of the links need segno: {install_command('web')}\n")
         self.out.flush()
 
     def collect(self, trial: TrialForVote, attempt: int, store: VoteStore) -> None:
