@@ -81,6 +81,20 @@ def test_a_sweeps_jobs_keep_their_own_run_dirs_and_the_same_command_resumes_them
         assert logged_epochs(run) == [1, 2]
 
 
+def test_a_job_of_two_tasks_is_one_training_over_two_ranks(buffer, tmp_path):
+    """hydra.launcher.tasks_per_node=2 (on a cluster with gpus_per_node=2): the job's two tasks join one
+    process group, as torchrun's processes do, and write one run."""
+    sweep = tmp_path / "sweep"
+    finish(start(sweep_command(sweep, buffer, "hydra.launcher.tasks_per_node=2", "dataloader.batch_size=8")))
+    assert len(glob.glob(str(sweep / ".submitit" / "*_result.pkl"))) == 2  # a result per task
+    runs = sweep / "pick_place" / "resnet18-unet"
+    assert os.listdir(runs) == ["0"]
+    assert sorted(os.listdir(runs / "0" / "checkpoints")) == CHECKPOINTS
+    payload = torch.load(runs / "0" / "checkpoints" / "latest.ckpt", weights_only=False)
+    assert len(payload["rng_per_rank"]) == 2 and payload["epoch"] == 2  # two ranks, each with its random streams
+    assert logged_epochs(runs / "0") == [1, 2]  # written once, by rank 0
+
+
 def test_a_local_job_runs_when_its_controller_starts_before_the_launcher_has_made_its_files(tmp_path, monkeypatch):
     """The race behind a flake of the sweep test in full test runs: submitit's local executor starts a
     job's controller, and only then (it needs the controller's pid, the job id) moves the job's pickle

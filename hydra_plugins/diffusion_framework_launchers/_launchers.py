@@ -11,11 +11,17 @@ attempt of a job comes through `__call__`, which gives it
 - `training.resume=true`: the workspace takes up <run dir>/checkpoints/latest.ckpt where there is
   one and starts fresh where there is none (a first attempt), so a requeued job, or the same sweep
   launched again with its `hydra.sweep.dir`, goes on where it stopped.
+
+A job of several tasks (`hydra.launcher.tasks_per_node=4 hydra.launcher.gpus_per_node=4`, or
+`nodes` > 1) is one training over all of them: each task is a rank of one torch.distributed group
+(what torchrun would set up: RANK, WORLD_SIZE, LOCAL_RANK, MASTER_ADDR = the job's first node),
+and they share the job's run dir, where rank 0 writes.
 """
 from __future__ import annotations
 
 from typing import Any, Sequence
 
+import submitit
 from hydra.core.utils import JobReturn
 from omegaconf import OmegaConf
 
@@ -40,7 +46,18 @@ class RequeueableJobs:
                  singleton_state: dict) -> Any:
         pinned = [f"hydra.sweep.dir='{self.sweep_dir}'", f"hydra.sweep.subdir='{self.subdir}/{job_num}'",
                   "training.resume=true"]
+        join_the_jobs_ranks()
         return super().__call__([*sweep_overrides, *pinned], job_dir_key, job_num, job_id, singleton_state)
+
+
+def join_the_jobs_ranks() -> None:
+    """Make this job's tasks, where it has several, the ranks of one training (`Distributed.from_env`).
+
+    Each task sees every GPU of its node (CUDA_VISIBLE_DEVICES is left alone) and takes the one of its
+    local rank. The rendezvous port is drawn from the job id, so a requeued job meets on the same one.
+    """
+    if submitit.JobEnvironment().num_tasks > 1:
+        submitit.helpers.TorchDistributedEnvironment().export(set_cuda_visible_devices=False, overwrite=True)
 
 
 class SlurmLauncher(RequeueableJobs, submitit_launcher.SlurmLauncher):

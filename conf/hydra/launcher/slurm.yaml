@@ -18,7 +18,7 @@ timeout_min: 1440         # per attempt; a longer run is requeued at the limit a
 max_num_timeout: 20       # requeues after a timeout (preemptions are requeued without limit)
 signal_delay_s: 120       # submitit's warning before the limit: it requeues then, the epoch in progress is lost
 nodes: 1
-tasks_per_node: 1         # one training process per job
+tasks_per_node: 1         # training processes per node; several are one DDP run (set gpus_per_node to match)
 gpus_per_node: 1
 cpus_per_task: 8          # DataLoader workers (dataloader.num_workers: 4, val: 2) plus the training process
 mem_gb: 64                # the replay buffers are held in memory (dataset.in_memory: true)
