@@ -7,6 +7,7 @@
     python bench/train_step.py --compare "training.amp=true training.compile=true"  # several overrides in one side
     python bench/train_step.py --profile                       # milliseconds per part of one step
     python bench/train_step.py --distributed [--demo]          # 1 and 2 training processes (gloo), as a ratio
+    python bench/train_step.py --device cuda --compare training.amp=true  # every side on a GPU (the GPU fast path)
 
 Batch 32, two 96x96 cameras with an 84x84 crop, horizon 16, n_obs_steps 2, the default (paper-size)
 encoder and denoiser configs; --demo: 32x32 cameras, one frame, experiment=cpu_demo. A step is the
@@ -15,7 +16,8 @@ into the parts train_step labels (encoder, denoiser, loss, backward, clip, optim
 DataLoader's time per batch ("data", uint8 images from an in-memory replay buffer). --distributed:
 the same global batch over 1 and 2 processes (gloo, as under torchrun: each its share of the batch
 and --threads // N threads, DistributedDataParallel averaging the gradients). One JSON object per
-line; the last lines put the alternatives side by side as ratios.
+line; the last lines put the alternatives side by side as ratios. --device puts every side's
+training on that device (each step ends in the loss's `.item()`, so a GPU step is timed to its end).
 """
 from __future__ import annotations
 
@@ -148,12 +150,15 @@ def main() -> None:
                              "alternately")
     parser.add_argument("--rounds", type=int, default=2, help="alternating rounds of --baseline/--compare")
     parser.add_argument("--profile", action="store_true", help="milliseconds per part of a step")
+    parser.add_argument("--device", default="cpu", help="training.device of every side: cpu, cuda, cuda:1, ...")
     parser.add_argument("--distributed", action="store_true",
                         help="1 and 2 training processes (gloo) on the same global batch, alternately")
     args = parser.parse_args()
     if args.distributed and (args.threads < 2 or args.batch % 2):
         parser.error(f"--distributed: --threads={args.threads} and --batch={args.batch} are shared by 2 processes; "
                      "expected --threads >= 2 and an even --batch")
+    if args.distributed and args.device != "cpu":
+        parser.error(f"--distributed runs gloo processes on the CPU; got --device {args.device}")
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     archs = [a for a in TABLE1 if args.arch in (None, arch_name(*a))]
@@ -162,6 +167,7 @@ def main() -> None:
     if args.demo:
         archs = [("resnet18", "unet")]
     setting = DEMO if args.demo else {"extra": [], "image_size": IMAGE_SIZE, "n_obs_steps": N_OBS_STEPS}
+    setting = {**setting, "extra": [*setting["extra"], f"training.device={args.device}"]}
     baseline_root = baseline.tree(args.baseline) if args.baseline else None  # exported once
     for encoder, denoiser in archs:
         kwargs = dict(encoder=encoder, denoiser=denoiser, batch_size=args.batch, steps=args.steps, **setting)

@@ -213,8 +213,10 @@ def test_train_py_multirun_sweep(buffers, tmp_path):
     ("training.max_steps=0", r"training.max_steps=0: expected a number > 0"),
     ("dataloader.batch_size=0", r"dataloader.batch_size=0: expected a number > 0"),
     ("dataset.max_episodes=0", r"dataset.max_episodes=0: expected a number > 0"),
+    (f"training.device=cuda:{torch.cuda.device_count()}",  # one GPU more than this machine has
+     rf"training.device=cuda:{torch.cuda.device_count()}: this machine has {torch.cuda.device_count()} CUDA device"),
 ])
-def test_a_budget_that_cannot_train_is_refused_by_name(override, message, tmp_path):
+def test_a_budget_or_device_that_cannot_train_is_refused_by_name(override, message, tmp_path):
     with pytest.raises(ValueError, match=message):
         TrainDiffusionWorkspace(compose_train([*tiny_overrides([str(tmp_path / "none.zarr")]), override]),
                                 output_dir=str(tmp_path / "run"))

@@ -38,7 +38,13 @@ def resolve_device(name: str, local_rank: int = 0) -> torch.device:
     """training.device; `auto` is this process's GPU (cuda:LOCAL_RANK under torchrun) if there is one."""
     if name == "auto":
         return torch.device(f"cuda:{local_rank}" if torch.cuda.is_available() else "cpu")
-    return torch.device(name)
+    device = torch.device(name)
+    if device.type == "cuda":
+        have = torch.cuda.device_count()  # 0 where there is no GPU or no driver
+        if (device.index or 0) >= have:
+            raise ValueError(f"training.device={name}: this machine has {have} CUDA device(s); "
+                             "expected cpu, auto or one of its GPUs")
+    return device
 
 
 class PolicyLoss(torch.nn.Module):
