@@ -68,13 +68,15 @@ def buffer(tmp_path_factory) -> str:
 
 
 def steps_of(buffer: str, tmp_path, name: str, *overrides: str, n_steps: int = 3):
-    """The losses of `n_steps` training steps on the buffer's first batches, and the weights after them."""
+    """The losses of `n_steps` training steps on the buffer's first batches, and what the steps changed
+    in the weights."""
     ws = train_workspace([*tiny_overrides([buffer]), *overrides], tmp_path / name)
     ws.setup()
     ws.model.train()
+    before = {k: v.detach().float().clone() for k, v in ws.model.state_dict().items()}
     batches = iter(ws.train_loader)
     losses = [ws.train_step(next(batches)) for _ in range(n_steps)]
-    return ws, losses, {k: v.detach().clone() for k, v in ws.model.state_dict().items()}
+    return ws, losses, {k: v.detach().float() - before[k] for k, v in ws.model.state_dict().items()}
 
 
 @pytest.mark.parametrize("switch", ["training.channels_last=true", "training.compile=true"])
@@ -85,8 +87,13 @@ def test_a_training_step_with_a_speed_switch_matches_the_eager_step(buffer, tmp_
         ws, losses, got = steps_of(buffer, tmp_path, "switched", switch)
     assert losses == pytest.approx(want_losses, rel=1e-4)
     assert list(got) == list(want)
-    worst = max((got[k].float() - want[k].float()).abs().max().item() for k in want)
-    assert worst < 1e-4, worst
+    # What the steps changed in the weights, as a whole: a weight whose gradient is float noise takes an
+    # Adam step of about the learning rate of either sign, so single weights are not compared. Measured:
+    # channels_last 0 (bit for bit), compile 4e-5 of the change at 2 threads and 4e-3 at 1 thread; a step
+    # that computed something else would differ by the order of the change itself.
+    difference = torch.cat([(got[k] - want[k]).flatten() for k in want]).norm()
+    change = torch.cat([want[k].flatten() for k in want]).norm()
+    assert difference < 1e-2 * change, (difference / change).item()
     if switch == "training.channels_last=true":
         conv = ws.model.encoder.state_dict()
         four_d = [v for v in conv.values() if v.ndim == 4]
