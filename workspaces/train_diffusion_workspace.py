@@ -35,7 +35,8 @@ log = logging.getLogger(__name__)
 
 
 def resolve_device(name: str, local_rank: int = 0) -> torch.device:
-    """training.device; `auto` is this process's GPU (cuda:LOCAL_RANK under torchrun) if there is one."""
+    """training.device; `auto` is this process's GPU (cuda:LOCAL_RANK under torchrun) if there is one. A GPU
+    this machine does not have is a ValueError naming the setting."""
     if name == "auto":
         return torch.device(f"cuda:{local_rank}" if torch.cuda.is_available() else "cpu")
     device = torch.device(name)
