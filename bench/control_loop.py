@@ -20,7 +20,6 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-import hydra  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
@@ -29,6 +28,7 @@ from diffusion_framework.common.clock import WallClock  # noqa: E402
 from diffusion_framework.env.config import EnvSettings, LatencyConfig  # noqa: E402
 from diffusion_framework.env.env import RobotEnv  # noqa: E402
 from diffusion_framework.env.robots.base import GripperPWM, Robot, RobotState  # noqa: E402
+from diffusion_framework.policy.parts import make_policy  # noqa: E402
 
 CHUNK, CHUNK_PERIOD_S = 8, 0.6
 
@@ -85,7 +85,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    policy = hydra.utils.instantiate(compose_arch("resnet18", "transformer").policy).eval()
+    policy = make_policy(compose_arch("resnet18", "transformer").policy).eval()
     fit_synthetic_normalizer(policy)
     policy.set_noise_scheduler("ddim", 10)
     obs = synthetic_batch(1)["obs"]

@@ -22,12 +22,12 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-import hydra  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from bench import baseline  # noqa: E402
 from bench.policy_common import TABLE1, arch_name, compose_arch, fit_synthetic_normalizer, profile_parts, synthetic_batch  # noqa: E402
+from diffusion_framework.policy.parts import make_policy  # noqa: E402
 
 SAMPLERS = [("ddpm", 100), ("ddim", 16), ("ddim", 10), ("dpmsolver++", 5), ("unipc", 5)]
 TARGET = {"arch": "resnet18-transformer", "sampler": "ddim-10", "p50_ms": 100.0}
@@ -45,7 +45,7 @@ def latencies(fn, calls: int) -> np.ndarray:
 
 
 def policy_and_obs(encoder: str, denoiser: str, kind: str, steps: int, precision: str = "fp32", compile: bool = False):
-    policy = hydra.utils.instantiate(compose_arch(encoder, denoiser).policy).eval()
+    policy = make_policy(compose_arch(encoder, denoiser).policy).eval()
     fit_synthetic_normalizer(policy)
     policy.set_noise_scheduler(kind, steps)
     if precision != "fp32":

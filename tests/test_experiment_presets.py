@@ -2,6 +2,7 @@
 from hydra import compose, initialize_config_dir
 
 from diffusion_framework.configs import CONF_DIR
+from diffusion_framework.policy.parts import make_policy
 from helpers_train import compose_train
 
 
@@ -60,13 +61,12 @@ def test_each_denoiser_brings_its_own_optimizer_recipe():
 
 
 def test_parameter_groups_keep_biases_norms_and_position_embeddings_from_decay():
-    import hydra
-
+    
     from diffusion_framework.model.optimizer import parameter_groups
 
     cfg = compose_train(["denoiser=transformer", "denoiser.n_layers=1", "denoiser.width=32", "denoiser.n_heads=2",
                          "task.image_size=[16,16]"])
-    model = hydra.utils.instantiate(cfg.policy)
+    model = make_policy(cfg.policy)
     encoder, decay, no_decay = parameter_groups(model, 1e-6, 1e-3)
     names = {id(p): n for n, p in model.named_parameters()}
     assert [g["weight_decay"] for g in (encoder, decay, no_decay)] == [1e-6, 1e-3, 0.0]

@@ -1,8 +1,6 @@
 """DiffusionPolicy and load_policy on synthetic tensors (no dataset)."""
-import hydra
 import numpy as np
 import pytest
-from hydra.errors import InstantiationException
 import torch
 from omegaconf import OmegaConf
 
@@ -10,6 +8,7 @@ from diffusion_framework.common.checkpoint import save_checkpoint
 from diffusion_framework.policy.diffusion_policy import learning_to_pose_pwm, pose_pwm_to_learning
 from diffusion_framework.common.manifest import policy_file_path
 from diffusion_framework.policy.loading import load_policy, write_policy_file
+from diffusion_framework.policy import parts
 from helpers_train import IMAGE_SIZE, compose_train, tiny_overrides
 
 B, TO, HORIZON, N_ACT = 2, 2, 8, 4
@@ -24,7 +23,7 @@ def raw_actions(n: int, rng: np.random.Generator) -> np.ndarray:
 
 def make_policy(denoiser: str = "transformer", extra: list[str] = ()):
     cfg = compose_train([*tiny_overrides(["unused.zarr"], "resnet18", denoiser), *extra])
-    policy = hydra.utils.instantiate(cfg.policy)
+    policy = parts.make_policy(cfg.policy)
     rng = np.random.default_rng(0)
     policy.fit_normalizer({"action": raw_actions(200, rng), "state": raw_actions(200, rng)})
     return policy, cfg
@@ -123,7 +122,7 @@ def test_bad_arguments_are_clear_errors():
     obs["state"] = obs["state"][:, :1]
     with pytest.raises(ValueError, match="n_obs_steps=2"):
         policy.predict_action(obs)
-    with pytest.raises(InstantiationException, match="exceeds horizon=8"):
+    with pytest.raises(ValueError, match="exceeds horizon=8"):
         make_policy(extra=["n_action_steps=8"])
 
 
@@ -135,7 +134,7 @@ def test_rotation_6d_components_can_pass_unstretched():
         assert torch.equal(b.scale[3:9], torch.ones(6)) and torch.equal(b.offset[3:9], torch.zeros(6))
         assert not torch.allclose(a.scale[3:9], torch.ones(6))  # limits stretch the narrow rotation ranges
         assert torch.equal(a.scale[:3], b.scale[:3]) and torch.equal(a.scale[9:], b.scale[9:])
-    with pytest.raises(InstantiationException, match="rotation_normalization='minmax'"):
+    with pytest.raises(ValueError, match="rotation_normalization='minmax'"):
         make_policy("unet", ["policy.rotation_normalization=minmax"])
 
 

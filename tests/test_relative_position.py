@@ -1,9 +1,9 @@
 """policy.relative_position: chunks learned as offsets from the arm's current position."""
-import hydra
 import numpy as np
 import pytest
 import torch
 
+from diffusion_framework.policy.parts import make_policy
 from test_policy import B, HORIZON, TO, obs_batch, raw_actions
 from helpers_train import compose_train, tiny_overrides
 
@@ -12,7 +12,7 @@ OFFSET = 0.02  # the demonstrated chunks never leave the arm by more than this (
 
 def relative_policy(extra=()):
     cfg = compose_train([*tiny_overrides(["unused.zarr"], "resnet18", "unet"), "policy.relative_position=true", *extra])
-    return hydra.utils.instantiate(cfg.policy)
+    return make_policy(cfg.policy)
 
 
 def windows_near_the_arm(n: int, rng: np.random.Generator) -> dict:

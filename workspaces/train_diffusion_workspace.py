@@ -28,6 +28,7 @@ from diffusion_framework.data.dataset import EpisodeDataset
 from diffusion_framework.model.ema import EMA
 from diffusion_framework.policy.diffusion_policy import DiffusionPolicy
 from diffusion_framework.policy.loading import write_policy_file
+from diffusion_framework.policy.parts import make_policy
 from workspaces.base_workspace import (BaseWorkspace, get_rng_state, seed_everything, set_rng_state,
                                        task_names_from_overrides)
 
@@ -151,7 +152,7 @@ class TrainDiffusionWorkspace(BaseWorkspace):
             self._output_dir = self.dist.broadcast(self.output_dir)  # rank 0's (a timestamped dir differs)
         seed_everything(cfg.seed)
         self.device = resolve_device(cfg.training.device, self.dist.local_rank)
-        self.model: DiffusionPolicy = hydra.utils.instantiate(cfg.policy).to(self.device)
+        self.model = make_policy(cfg.policy).to(self.device)
         if cfg.training.channels_last:  # before the EMA copy, which keeps the layout
             self.model.to(memory_format=torch.channels_last)
         self.loss = PolicyLoss(self.model)  # wrapped for DDP and torch.compile in setup(): prepare_loss()

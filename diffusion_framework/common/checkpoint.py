@@ -1,11 +1,18 @@
-"""Checkpoint files: written atomically (temporary file + rename), loaded with clear errors."""
+"""Checkpoint files: written atomically (temporary file + rename), loaded with clear errors.
+
+A checkpoint is read with `torch.load(weights_only=True)`: tensors, numbers, strings, containers, and
+the numpy arrays of the RNG states (`SAFE_GLOBALS`), never other code. A file that names anything else
+(a pickle payload, another program's checkpoint) is refused, naming what it asks for.
+"""
 from __future__ import annotations
 
 import os
+import pickle
 import shutil
 from collections.abc import Callable
 from typing import Any, BinaryIO
 
+import numpy as np
 import torch
 
 from diffusion_framework.common.atomic import replaced_atomically, write_atomically
@@ -26,6 +33,10 @@ def copy_checkpoint(src: str | os.PathLike, dst: str | os.PathLike) -> str:
         except OSError:
             shutil.copyfile(src, tmp)
     return dst
+
+
+SAFE_GLOBALS = [np._core.multiarray._reconstruct, np.ndarray, np.dtype,  # numpy's RNG state: an array of uint32
+                type(np.dtype(np.uint32))]
 
 
 class CheckpointError(ValueError):
@@ -56,14 +67,30 @@ def _zip_trouble(f: BinaryIO, size: int) -> str:
     return f"its {size} bytes are a zip archive torch cannot read"
 
 
+def refused(path: str, err: Exception) -> CheckpointError:
+    """The error for a checkpoint that asks to run code on loading (`err`: torch's weights-only refusal)."""
+    try:
+        wanted = [g for g in torch.serialization.get_unsafe_globals_in_checkpoint(path)
+                  if g not in {f"{f.__module__}.{f.__name__}" for f in SAFE_GLOBALS}]
+    except Exception:  # noqa: BLE001 - a file torch cannot even list: say what torch said
+        wanted = []
+    what = f"it names {wanted}" if wanted else f"torch refuses it ({str(err).splitlines()[-1][:200]})"
+    return CheckpointError(f"checkpoint {path!r} is refused: {what}, which loading would import or call; a "
+                           "checkpoint of this framework holds only tensors, numbers, strings and numpy arrays "
+                           "(files from others are data, never code)")
+
+
 def load_checkpoint(path: str | os.PathLike, required: tuple[str, ...] = ("cfg", "model"),
                     map_location: str | torch.device = "cpu") -> dict[str, Any]:
     """Read a checkpoint written by `save_checkpoint`; `required` keys must be present."""
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise FileNotFoundError(f"checkpoint {path!r} does not exist")
-    try:  # our own files: they hold RNG states and configs, not only tensors
-        payload = torch.load(path, map_location=map_location, weights_only=False)
+    try:
+        with torch.serialization.safe_globals(SAFE_GLOBALS):
+            payload = torch.load(path, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError as err:
+        raise refused(path, err) from err
     except Exception as err:  # noqa: BLE001 - unpickling raises many types; all mean "unreadable"
         raise unreadable("checkpoint", path, err, _zip_trouble) from err
     if not isinstance(payload, dict):

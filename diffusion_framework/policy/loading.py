@@ -3,6 +3,10 @@
 Beside every checkpoint `checkpoints/epoch=0050.ckpt` training writes `checkpoints/epoch=0050.safetensors`:
 the EMA weights (the model's where the run kept no EMA), with the resolved training config as JSON
 (metadata "config") and which weights they are (metadata "weights": "ema_model" or "model").
+
+A policy file may come from someone else: it is data. Its config is plain JSON (an interpolation
+`${...}` in it is refused), the policy is built by `make_policy` from our own classes only, and the
+encoder's `pretrained_path` is never followed (the weights are the trained ones).
 """
 from __future__ import annotations
 
@@ -10,9 +14,8 @@ import json
 import os
 from typing import Any, BinaryIO
 
-import hydra
 import torch
-from omegaconf import DictConfig, OmegaConf, open_dict
+from omegaconf import DictConfig, OmegaConf
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import save
 
@@ -20,6 +23,7 @@ from diffusion_framework.common.atomic import write_atomically
 from diffusion_framework.common.checkpoint import CheckpointError, load_checkpoint, unreadable
 from diffusion_framework.common.manifest import policy_file_path
 from diffusion_framework.policy.diffusion_policy import DiffusionPolicy
+from diffusion_framework.policy.parts import PolicyConfigError, make_policy
 
 
 def write_policy_file(path: str, policy: torch.nn.Module, config: dict[str, Any], weights: str) -> str:
@@ -63,20 +67,42 @@ def _read(path: str, tensors: bool) -> tuple[dict[str, str], dict[str, torch.Ten
     return metadata, state
 
 
+def _refuse_interpolations(value: Any, path: str, key: str = "config") -> None:
+    """A stored config is resolved when written: a `${...}` in one is foreign, and refused by key."""
+    if isinstance(value, str) and "${" in value:
+        raise PolicyConfigError(f"{path}: {key}={value!r} is an interpolation; a policy file's config holds "
+                                "plain values only")
+    items = value.items() if isinstance(value, dict) else enumerate(value) if isinstance(value, list) else ()
+    for k, v in items:
+        _refuse_interpolations(v, path, f"{key}.{k}")
+
+
+def _stored_config(metadata: dict[str, str], path: str) -> dict[str, Any]:
+    """The plain config in a policy file's metadata, checked to be a JSON object without interpolations."""
+    try:
+        config = json.loads(metadata["config"])
+    except ValueError as err:
+        raise CheckpointError(f"policy file {path!r}: its metadata 'config' is not JSON ({err})") from err
+    if not isinstance(config, dict) or not isinstance(config.get("policy"), dict):
+        raise PolicyConfigError(f"policy file {path!r}: its config has no 'policy' mapping")
+    _refuse_interpolations(config, path)
+    return config
+
+
 def read_policy_config(path: str) -> DictConfig:
     """The training config stored in policy file `path` (its header only; no weights are read)."""
-    return OmegaConf.create(json.loads(_read(path, tensors=False)[0]["config"]))
+    return OmegaConf.create(_stored_config(_read(path, tensors=False)[0], path))
 
 
-def build_policy(config: dict[str, Any] | DictConfig, state: dict[str, torch.Tensor],
-                 device: str | torch.device) -> tuple[DiffusionPolicy, DictConfig]:
-    """-> (the config's policy with weights `state`, in eval mode on `device`, the config)."""
-    cfg = OmegaConf.create(config)
-    with open_dict(cfg):
-        cfg.policy.encoder.pretrained_path = None  # the weights are the trained ones
-    policy: DiffusionPolicy = hydra.utils.instantiate(cfg.policy)
+def build_policy(config: dict[str, Any], state: dict[str, torch.Tensor],
+                 device: str | torch.device, source: str = "config") -> tuple[DiffusionPolicy, DictConfig]:
+    """-> (the policy plain `config` describes, with weights `state`, in eval mode on `device`, the config);
+    `source` names the file both came from in errors."""
+    policy_cfg = dict(config["policy"])
+    policy_cfg["encoder"] = {**policy_cfg.get("encoder", {}), "pretrained_path": None}  # the weights are the trained ones
+    policy = make_policy(policy_cfg, where=f"{source}: policy")
     policy.load_state_dict(state)
-    return policy.to(device).eval(), cfg
+    return policy.to(device).eval(), OmegaConf.create(config)
 
 
 def load_policy(ckpt_path: str, use_ema: bool = True,
@@ -88,6 +114,8 @@ def load_policy(ckpt_path: str, use_ema: bool = True,
     """
     if not use_ema:
         payload = load_checkpoint(ckpt_path)
-        return build_policy(payload["cfg"], payload["model"], device)
-    metadata, state = _read(policy_file_path(ckpt_path), tensors=True)
-    return build_policy(json.loads(metadata["config"]), state, device)
+        _refuse_interpolations(payload["cfg"], ckpt_path)
+        return build_policy(payload["cfg"], payload["model"], device, ckpt_path)
+    path = policy_file_path(ckpt_path)
+    metadata, state = _read(path, tensors=True)
+    return build_policy(_stored_config(metadata, path), state, device, path)
