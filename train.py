@@ -3,13 +3,14 @@ import hydra
 from omegaconf import DictConfig
 
 import workspaces.base_workspace  # noqa: F401  (registers the run-dir resolver before Hydra starts)
-from diffusion_framework.configs import register_configs
+from diffusion_framework.configs import register_configs, validate
 
 register_configs()  # the typed schemas conf/ builds on
 
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="train")
 def main(cfg: DictConfig) -> None:
+    validate(cfg)  # values out of range are refused before anything is written
     hydra.utils.get_class(cfg._target_)(cfg).run()
 
 

@@ -12,7 +12,8 @@ hashed ones), and success is the task's predicate, not a ballot. `--eval-case-se
 cases' layouts from another seed than the training data's, so the number is a score on layouts
 never seen; `--blind` blacks out cameras (does the policy use them?); `--checkpoint` evaluates
 given checkpoints instead of training. The overrides after `--` are train.py's. One line per
-(seed, budget) and a summary per budget with a Wilson 95% interval over all trials of all seeds.
+(seed, budget) or checkpoint, each with its Wilson 95% interval, and a summary per budget pooling
+all trials of all seeds (or of all the checkpoints given), with its interval.
 """
 from __future__ import annotations
 
@@ -110,29 +111,30 @@ def main() -> None:
         wins = success_per_case(ckpt, cases, args.trials, args.trial_seed, args.eval_case_seed,
                                 args.time_limit_s, args.env, blind)
         n, k = len(wins) * args.trials, sum(wins.values())
-        total = totals.setdefault(row.get("steps", ckpt), [0, 0])
+        total = totals.setdefault(row.get("steps", "checkpoints"), [0, 0])
         total[0] += k
         total[1] += n
         print(json.dumps({"bench": "learning", **row, "successes": k, "trials": n, "success_rate": round(k / n, 3),
-                          "per_case": wins, "eval_case_seed": args.eval_case_seed, "blind": blind,
+                          "wilson95": [round(v, 3) for v in wilson_interval(k, n)], "per_case": wins, "eval_case_seed": args.eval_case_seed, "blind": blind,
                           "eval_s": round(time.perf_counter() - start, 1), "overrides": args.overrides}), flush=True)
 
     if args.checkpoint:
         for ckpt in args.checkpoint:
             evaluate(ckpt, {"checkpoint": ckpt})
-        return
-    with tempfile.TemporaryDirectory() as tmp:
-        for seed in seeds:
-            start = time.perf_counter()
-            ckpts = train(args.overrides, args.buffer, seed, budgets, os.path.join(args.out or tmp, f"seed{seed}"))
-            train_s = round(time.perf_counter() - start, 1)
-            for budget, ckpt in ckpts.items():
-                evaluate(ckpt, {"seed": seed, "steps": budget, "train_s": train_s})
-    for budget, (k, n) in totals.items():
+    else:
+        with tempfile.TemporaryDirectory() as tmp:
+            for seed in seeds:
+                start = time.perf_counter()
+                ckpts = train(args.overrides, args.buffer, seed, budgets, os.path.join(args.out or tmp, f"seed{seed}"))
+                train_s = round(time.perf_counter() - start, 1)
+                for budget, ckpt in ckpts.items():
+                    evaluate(ckpt, {"seed": seed, "steps": budget, "train_s": train_s})
+    for budget, (k, n) in totals.items():  # pooled over the seeds (or the checkpoints given)
         low, high = wilson_interval(k, n)
         print(json.dumps({"bench": "learning_curve", "steps": budget, "successes": k, "trials": n,
                           "success_rate": round(k / n, 3), "wilson95": [round(low, 3), round(high, 3)],
-                          "seeds": seeds, "eval_case_seed": args.eval_case_seed, "blind": blind}), flush=True)
+                          **({"checkpoints": args.checkpoint} if args.checkpoint else {"seeds": seeds}),
+                          "eval_case_seed": args.eval_case_seed, "blind": blind}), flush=True)
 
 if __name__ == "__main__":
     main()

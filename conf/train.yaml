@@ -10,6 +10,12 @@ defaults:
   - encoder: resnet18
   - denoiser: transformer
   - optimizer: ${denoiser}     # each denoiser's own AdamW recipe (conf/optimizer/)
+  # The training loop's settings, their defaults and ranges: diffusion_framework/model/training_config.py
+  - /schema/train/dataset@dataset                # DatasetConfig: val_ratio, filters, max_episodes, ...
+  - /schema/train/dataloader@dataloader          # DataLoaderConfig: batch_size, num_workers, pin_memory
+  - /schema/train/val_dataloader@val_dataloader  # ValDataLoaderConfig: batch_size, num_workers
+  - /schema/train/ema@ema                        # EMAConfig (diffusion_framework/model/ema.py): the EMA's warm-up
+  - /schema/train/training@training              # TrainingConfig: budget, grad clip, validation, checkpoints, resume
   - _self_
   - experiment: null           # after _self_, so a preset's values win over this file's
 
@@ -41,49 +47,6 @@ policy:
   relative_position: false       # true: learn the chunk's positions as offsets from the arm's current position
   inference_scheduler: ddim      # default sampler of predict_action; eval may change it
   num_inference_steps: 10
-
-dataset:
-  val_ratio: 0.05
-  filters: null                  # e.g. {operator: [alice], case: [0, 1], camera_setup: [fixed]}
-  max_episodes: null             # per buffer, after the filters: a seeded subset (nested: 60 of them are among 120's)
-  in_memory: true
-  image_dtype: uint8             # images cross the DataLoader as uint8; the policy scales them to [0, 1] on its device
-  normalizer_mode: limits
-
-dataloader:
-  batch_size: 64
-  num_workers: 4
-  pin_memory: true
-
-val_dataloader:
-  batch_size: 64
-  num_workers: 2
-
-ema:
-  update_after_step: 0
-  inv_gamma: 1.0
-  power: 0.75
-  min_value: 0.0
-  max_value: 0.9999
-
-training:
-  device: auto                   # auto: cuda if available, else cpu
-  num_epochs: 600
-  max_steps: null                # a budget in gradient steps instead (the last epoch is cut short there)
-  stop_after_epoch: null         # end this invocation early (time-boxed jobs); resume later
-  lr_scheduler: cosine
-  grad_clip_norm: 1.0            # null: no clipping
-  amp: false                     # bf16 autocast on the training device; on a CPU only with AMX/AVX512-BF16 (bench/train_step.py)
-  channels_last: false           # the encoder's image convolutions in NHWC layout (GPUs' tensor cores; same results)
-  compile: false                 # torch.compile the training step's loss and its backward (same results; compiles at start)
-  use_ema: true
-  val_every: 1                   # epochs
-  val_mse_batches: 1             # batches of val action MSE (predict_action vs. ground truth)
-  checkpoint_every: 50           # epochs; checkpoints/epoch=0050.ckpt, plus latest.ckpt every epoch
-  checkpoint_steps: []           # also at these gradient steps: checkpoints/step<N>.ckpt (learning curves)
-  resume: false                  # continue from <run dir>/checkpoints/latest.ckpt
-  init_from: null                # checkpoint whose model + EMA weights start this run
-  dataset_paths: null            # list of replay buffers; default: the task's (or tasks') dataset_path
 
 logging:
   mode: offline                  # offline | online | disabled

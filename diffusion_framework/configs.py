@@ -3,17 +3,22 @@
 A schema holds the component's defaults (its only copy) and its types; Hydra merges the yaml and
 the command line onto it, so a misspelt key or a value of the wrong type is an error naming the
 key before anything runs. Call `register_configs()` before composing (the entry points and the test
-helpers do); the yaml files name the schemas as `/schema/<group>/<name>@_here_`.
+helpers do); the yaml files name the schemas as `/schema/<group>/<name>@_here_`. The settings of the
+entry points (train.yaml's blocks, collect.yaml's and eval_real.yaml's own keys: `VALIDATED`) are
+range-checked by `validate` too, which `compose_config` and each entry point's main run first.
 """
 from __future__ import annotations
 
 import os
+from dataclasses import fields
 
 from hydra import compose, initialize_config_dir
 from hydra.core.config_store import ConfigStore
-from omegaconf import DictConfig, OmegaConf, open_dict
+from hydra.errors import ConfigCompositionException
+from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
 
 from diffusion_framework.env.cameras.rigs import OpenCVCameraRig, RealSenseCameraRig, SimCameraRig
+from diffusion_framework.env.collection import CollectConfig
 from diffusion_framework.env.config import RealEnvConfig, SimEnvConfig
 from diffusion_framework.env.robots.franka import FrankaConfig
 from diffusion_framework.env.robots.sim_robot import SimArm
@@ -28,10 +33,13 @@ from diffusion_framework.experiments.demo_scaling import DemoScaling
 from diffusion_framework.experiments.multitask_finetune import MultitaskFinetune
 from diffusion_framework.experiments.scale import Scale
 from diffusion_framework.experiments.table1 import Table1
-from diffusion_framework.eval.evaluate import EvalPolicyConfig
+from diffusion_framework.eval.evaluate import EvalPolicyConfig, EvalRealConfig
 from diffusion_framework.eval.rollout import RolloutConfig
 from diffusion_framework.eval.wandb_report import EvalLoggingConfig
+from diffusion_framework.model.ema import EMAConfig
 from diffusion_framework.model.optimizer import AdamWRecipeConfig
+from diffusion_framework.model.training_config import (DataLoaderConfig, DatasetConfig, TrainingConfig,
+                                                       ValDataLoaderConfig)
 
 CONF_DIR = os.path.normpath(os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "conf"))
 
@@ -47,7 +55,12 @@ SCHEMAS = {
     "study": {"table1": Table1, "demo_scaling": DemoScaling, "multitask_finetune": MultitaskFinetune,
               "camera_placement": CameraPlacement},
     "study/scale": {"paper": Scale, "cpu_small": Scale},
+    "train": {"training": TrainingConfig, "ema": EMAConfig, "dataset": DatasetConfig, "dataloader": DataLoaderConfig,
+              "val_dataloader": ValDataLoaderConfig},
+    "main": {"collect": CollectConfig, "eval_real": EvalRealConfig},  # collect.yaml's, eval_real.yaml's own keys
 }
+VALIDATED = (*SCHEMAS["train"].values(), *SCHEMAS["main"].values())
+_UNSET = object()
 
 
 def register_configs() -> None:
@@ -56,6 +69,36 @@ def register_configs() -> None:
     for group, schemas in SCHEMAS.items():
         for name, node in schemas.items():
             store.store(group=f"schema/{group}", name=name, node=node)
+
+
+def validate(cfg: DictConfig) -> DictConfig:
+    """`cfg`, once the main config and each of its blocks typed by a `VALIDATED` schema is built from its
+    values, so the schema's `__post_init__` refuses a value out of range: a ConfigCompositionException
+    of one line, `training.grad_clip_norm=nan: expected null or a finite number > 0`, before anything
+    runs or is written. Mappings under a node (env, task: checked where they are built; dataset.filters)
+    and values not set yet (???, or an interpolation to one) are left out."""
+    _check(cfg, "")
+    for key in cfg:
+        _check(_value(cfg, str(key)), f"{key}.")
+    return cfg
+
+
+def _value(node: DictConfig, key: str):
+    """node.key resolved, `_UNSET` where it is ??? or an interpolation that cannot be resolved yet."""
+    return OmegaConf.select(node, key, default=_UNSET, throw_on_resolution_failure=False)
+
+
+def _check(node, prefix: str) -> None:
+    schema = OmegaConf.get_type(node) if isinstance(node, DictConfig) else None
+    if schema not in VALIDATED:
+        return
+    values = {f.name: _value(node, f.name) for f in fields(schema)}
+    values = {k: OmegaConf.to_container(v, resolve=True) if isinstance(v, ListConfig) else v
+              for k, v in values.items() if v is not _UNSET and not isinstance(v, DictConfig)}
+    try:
+        schema(**values)
+    except ValueError as err:
+        raise ConfigCompositionException(f"{prefix}{err}") from None
 
 
 def compose_with_choices(name: str, overrides: list[str] = (),
@@ -68,7 +111,7 @@ def compose_with_choices(name: str, overrides: list[str] = (),
     choices = OmegaConf.to_container(cfg.hydra.runtime.choices)
     with open_dict(cfg):
         del cfg["hydra"]
-    return cfg, choices
+    return validate(cfg), choices
 
 
 def compose_config(name: str, overrides: list[str] = (), config_dir: str = CONF_DIR) -> DictConfig:

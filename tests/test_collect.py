@@ -7,6 +7,7 @@ import time
 
 import numpy as np
 import pytest
+from hydra.errors import ConfigCompositionException
 from omegaconf.errors import MissingMandatoryValue
 
 from diffusion_framework.data.dataset import EpisodeDataset
@@ -177,6 +178,19 @@ def test_scripted_demos_can_end_once_the_task_is_done_instead_of_back_home(tmp_p
 
 
 def test_a_negative_episode_count_is_refused_by_name(tmp_path):
-    cfg = compose_collect([f"dataset_path={tmp_path / 'x.zarr'}", "env.render=false", "operator=t", "n_episodes=-2"])
-    with pytest.raises(ValueError, match=r"n_episodes=-2: expected a whole number >= 1"):
-        run_collect(cfg)
+    with pytest.raises(ConfigCompositionException, match=r"n_episodes=-2: expected a whole number >= 1"):
+        compose_collect([f"dataset_path={tmp_path / 'x.zarr'}", "env.render=false", "operator=t", "n_episodes=-2"])
+
+
+@pytest.mark.parametrize("override, message", [
+    ("n_episodes=1.5", "Error merging override n_episodes=1.5"),  # was truncated to 1 episode
+    ("max_attempts=0", "max_attempts=0: expected null or a whole number >= 1"),  # was an empty buffer
+])
+def test_collect_py_refuses_a_nonsense_count_before_writing_anything(tmp_path, override, message):
+    path = tmp_path / "x.zarr"
+    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}  # what a user sees: no traceback
+    result = subprocess.run([sys.executable, "collect.py", "operator=t", "env.render=false", "progress=false",
+                             f"dataset_path={path}", f"hydra.run.dir={tmp_path}/run", override],
+                            cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 1 and message in result.stderr and "Traceback" not in result.stderr, result.stderr
+    assert not path.exists()

@@ -1,5 +1,6 @@
 """Typed configs: every component is composed onto its schema, whose defaults are their only copy;
 misspelt keys and wrong types fail when the config is composed, values when it is built."""
+import re
 import shutil
 from dataclasses import MISSING, fields, is_dataclass
 
@@ -44,9 +45,10 @@ def _leaves(node: dict, prefix: str = "") -> dict:
 
 
 @pytest.mark.parametrize("group, name", [(g, n) for g, names in SCHEMAS.items() for n in names
-                                          if g != "eval" and (g, n) != ("optimizer", "adamw")])
+                                          if g not in ("eval", "train", "main") and (g, n) != ("optimizer", "adamw")])
 def test_no_yaml_restates_a_default_its_schema_holds(group, name):
-    """Each default lives in its schema only: a group's yaml sets only what differs from it."""
+    """Each default lives in its schema only: a group's yaml sets only what differs from it (train.yaml's
+    blocks and the main configs: test_the_main_configs_take_their_settings_from_schemas_and_restate_no_default)."""
     raw = OmegaConf.to_container(OmegaConf.load(f"{CONF_DIR}/{group}/{name}.yaml"))
     assert f"/schema/{group}/{name}@_here_" in raw.pop("defaults")
     defaults = _schema_defaults(SCHEMAS[group][name])
@@ -137,3 +139,65 @@ def test_teleops_and_ballots_are_built_from_their_targets():
     assert isinstance(ballot, SimBallot) and ballot.error_rates == {"ann": 0.05, "bob": 0.5}
     with pytest.raises(ValueError, match="unknown evaluators"):
         make_ballot(compose_config("eval_real", ["run_dir=x", "+ballot.error_rates.zed=0.5"]).ballot, panel)
+
+
+# ---- nonsense settings are refused when the config is composed, by key and with the expected range ----------
+REQUIRED = {"train": [], "collect": ["operator=t"], "eval_real": ["run_dir=x"]}
+
+
+@pytest.mark.parametrize("name, override, message", [
+    ("train", "training.grad_clip_norm=nan", "training.grad_clip_norm=nan: expected null or a finite number > 0"),
+    ("train", "training.grad_clip_norm=-1", "training.grad_clip_norm=-1.0: expected null or a finite number > 0"),
+    ("train", "ema.power=nan", "ema.power=nan: expected a finite number > 0"),
+    ("train", "ema.max_value=1.5", "ema.max_value=1.5: expected a number in [min_value, 1]"),
+    ("train", "training.num_epochs=0.5", "training.num_epochs=0.5"),  # a whole number: a type error by key
+    ("train", "training.num_epochs=inf", "training.num_epochs=inf"),
+    ("train", "training.max_steps=0.5", "training.max_steps=0.5"),
+    ("train", "training.stop_after_epoch=-1", "training.stop_after_epoch=-1: expected null or a whole number >= 1"),
+    ("train", "training.val_every=0", "training.val_every=0: expected a whole number >= 1"),
+    ("train", "training.checkpoint_steps=[10,0]", "training.checkpoint_steps=[10, 0]: expected gradient steps >= 1"),
+    ("train", "dataset.val_ratio=1.0", "dataset.val_ratio=1.0: expected a fraction in [0, 1)"),
+    ("train", "val_dataloader.batch_size=0", "val_dataloader.batch_size=0: expected a whole number >= 1"),
+    ("collect", "n_episodes=nan", "n_episodes=nan"),
+    ("collect", "n_episodes=1.5", "n_episodes=1.5"),
+    ("collect", "max_attempts=0", "max_attempts=0: expected null or a whole number >= 1"),
+    ("collect", "start_case=-1", "start_case=-1: expected a whole number >= 0"),
+    ("collect", "seed=-1", "seed=-1: expected a whole number >= 0"),
+    ("eval_real", "n_trials=0", "n_trials=0: expected a whole number >= 1"),
+    ("eval_real", "heldout_trials=-1", "heldout_trials=-1: expected a whole number >= 0"),
+    ("eval_real", "workers=0", "workers=0: expected a whole number >= 1"),
+])
+def test_a_nonsense_setting_is_refused_when_composed_naming_the_key_and_the_range(name, override, message):
+    with pytest.raises(ConfigCompositionException, match=re.escape(message)):
+        compose_config(name, [*REQUIRED[name], override])
+
+
+@pytest.mark.parametrize("name, key, schema", [
+    ("train", "training", ("train", "training")), ("train", "ema", ("train", "ema")),
+    ("train", "dataset", ("train", "dataset")), ("train", "dataloader", ("train", "dataloader")),
+    ("train", "val_dataloader", ("train", "val_dataloader")),
+    ("collect", "_here_", ("main", "collect")), ("eval_real", "_here_", ("main", "eval_real")),
+])
+def test_the_main_configs_take_their_settings_from_schemas_and_restate_no_default(name, key, schema):
+    group, schema_name = schema
+    raw = OmegaConf.to_container(OmegaConf.load(f"{CONF_DIR}/{name}.yaml"))
+    assert f"/schema/{group}/{schema_name}@{key}" in raw.pop("defaults")
+    block = raw if key == "_here_" else raw.get(key, {})
+    defaults = _schema_defaults(SCHEMAS[group][schema_name])
+    restated = {k: v for k, v in _leaves(block).items() if k in defaults and OmegaConf.create({"v": v}).v == defaults[k]}
+    assert restated == {}, f"conf/{name}.yaml restates the defaults {restated} of {SCHEMAS[group][schema_name]}"
+    cfg = compose_config(name, REQUIRED[name])
+    node = cfg if key == "_here_" else cfg[key]
+    assert OmegaConf.get_type(node) is SCHEMAS[group][schema_name]
+
+
+def test_the_settings_keep_their_defaults():
+    train = compose_config("train")
+    assert (train.training.num_epochs, train.training.grad_clip_norm, train.training.val_every) == (600, 1.0, 1)
+    assert (train.ema.power, train.ema.max_value, train.dataset.val_ratio) == (0.75, 0.9999, 0.05)
+    assert (train.dataloader.num_workers, train.val_dataloader.num_workers, train.dataloader.pin_memory) == (4, 2, True)
+    collect_cfg = compose_config("collect", ["operator=t"])
+    assert (collect_cfg.n_episodes, collect_cfg.max_attempts, collect_cfg.dataset_path) == (10, None,
+                                                                                            collect_cfg.task.dataset_path)
+    eval_cfg = compose_config("eval_real", ["run_dir=x"])
+    assert (eval_cfg.n_trials, eval_cfg.eval_dir, eval_cfg.workers, eval_cfg.stop_key) == (5, "x/eval", 1, "s")

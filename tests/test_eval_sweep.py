@@ -2,6 +2,8 @@
 import csv
 import json
 import os
+import subprocess
+import sys
 
 import av
 import numpy as np
@@ -14,7 +16,7 @@ from omegaconf import OmegaConf
 
 from diffusion_framework.eval import report
 from diffusion_framework.eval.ballot import SimBallot, TrialForVote
-from diffusion_framework.eval.evaluate import eval_task, evaluate_heldout, heldout_trials_of
+from diffusion_framework.eval.evaluate import eval_task, evaluate_heldout
 from diffusion_framework.eval.report import EvalInfo, choose_best, write_report
 from diffusion_framework.eval.sweep import (HELDOUT_SEED_OFFSET, CheckpointInfo, RolloutResult, find_checkpoints, plan,
                                              run_heldout, run_sweep, trial_seed)
@@ -304,9 +306,6 @@ def test_case_seed_draws_other_layouts_and_is_refused_without_a_sim():
         eval_task(OmegaConf.create({"name": "real_cups"}), 1)
     with pytest.raises(ValueError, match="case_seed must be null"):
         eval_task(task, "one")
-    assert heldout_trials_of(OmegaConf.create({"heldout_trials": 4})) == 4
-    with pytest.raises(ValueError, match="heldout_trials must be 0"):
-        heldout_trials_of(OmegaConf.create({"heldout_trials": -1}))
 
 
 # ---- a tiny sweep over two real checkpoints on the simulation -----------------------------------
@@ -318,6 +317,18 @@ def tiny_run(tmp_path_factory):
 def _compose_eval(overrides):
     with initialize_config_dir(config_dir=os.path.join(REPO_ROOT, "conf"), version_base="1.3"):
         return compose(config_name="eval_real", overrides=overrides)
+
+
+def test_eval_real_py_refuses_zero_trials_before_writing_votes(tiny_run, tmp_path):
+    """n_trials=0 was refused only after votes.sqlite was written, which then refused the corrected re-run."""
+    eval_dir = tmp_path / "eval"
+    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}  # what a user sees: no traceback
+    result = subprocess.run([sys.executable, os.path.join(REPO_ROOT, "eval_real.py"), "env=sim",
+                             *eval_overrides(tiny_run, str(eval_dir), n_trials=0)],
+                            env=env, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 1, result.stderr
+    assert "n_trials=0: expected a whole number >= 1" in result.stderr and "Traceback" not in result.stderr
+    assert not (eval_dir / "votes.sqlite").exists()
 
 
 def _same_layout(a, b):

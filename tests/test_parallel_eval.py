@@ -123,7 +123,6 @@ def test_an_interrupted_evaluation_with_workers_resumes_to_the_same_result(tiny_
 @pytest.mark.parametrize("setting, message", [
     ({"ballot": "terminal"}, "workers=2: ballot=terminal has people vote on one trial at a time"),
     ({"env": "real"}, "workers=2: only the simulation \\(env=sim\\) runs trials in parallel"),
-    ({"workers": 0}, "workers must be 1 \\(serial\\) or more worker processes, got 0"),
 ])
 def test_workers_need_the_simulation_and_a_simulated_ballot(tiny_run, tmp_path, setting, message):
     with pytest.raises(ValueError, match=message):

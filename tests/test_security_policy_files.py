@@ -1,6 +1,7 @@
 """A shared policy file or checkpoint is data: loading one never runs code it carries (issue 25, items 1-2)."""
 import json
 import os
+import pickle
 import shutil
 import subprocess
 import sys
@@ -131,6 +132,14 @@ def test_a_pickle_payload_checkpoint_is_refused_naming_what_it_calls(tmp_path):
     marker = tmp_path / "ran"
     path = pickled_checkpoint(tmp_path / "evil.ckpt", marker)
     with pytest.raises(CheckpointError, match=r"evil\.ckpt' is refused: it names \['posix\.system'\]"):
+        load_checkpoint(path)
+    assert not marker.exists()
+
+
+def test_a_bare_pickle_is_not_a_checkpoint_and_is_never_unpickled(tmp_path):
+    marker, path = tmp_path / "ran", tmp_path / "bare.ckpt"
+    path.write_bytes(pickle.dumps({"cfg": {}, "model": RunsAShellCommand(str(marker))}))
+    with pytest.raises(CheckpointError, match=r"cannot be read: it is not a torch checkpoint \(a zip archive\)"):
         load_checkpoint(path)
     assert not marker.exists()
 

@@ -7,6 +7,7 @@ import sys
 import numpy as np
 import pytest
 import torch
+from hydra.errors import ConfigCompositionException
 
 from diffusion_framework.policy.loading import load_policy
 from helpers_train import (DENOISERS, ENCODERS, IMAGE_SIZE, REPO_ROOT, compose_train, make_buffer, tiny_overrides,
@@ -209,15 +210,26 @@ def test_train_py_multirun_sweep(buffers, tmp_path):
 
 
 @pytest.mark.parametrize("override, message", [
-    ("training.num_epochs=-3", r"training.num_epochs=-3: expected a number > 0"),
-    ("training.max_steps=0", r"training.max_steps=0: expected a number > 0"),
-    ("dataloader.batch_size=0", r"dataloader.batch_size=0: expected a number > 0"),
-    ("dataset.max_episodes=0", r"dataset.max_episodes=0: expected a number > 0"),
+    ("training.num_epochs=-3", r"training.num_epochs=-3: expected a whole number >= 1"),
+    ("training.max_steps=0", r"training.max_steps=0: expected null or a whole number >= 1"),
+    ("dataloader.batch_size=0", r"dataloader.batch_size=0: expected a whole number >= 1"),
+    ("dataset.max_episodes=0", r"dataset.max_episodes=0: expected null or a whole number >= 1"),
     (f"training.device=cuda:{torch.cuda.device_count()}",  # one GPU more than this machine has
      rf"training.device=cuda:{torch.cuda.device_count()}: this machine has {torch.cuda.device_count()} CUDA device"),
 ])
 def test_a_budget_or_device_that_cannot_train_is_refused_by_name(override, message, tmp_path):
-    with pytest.raises(ValueError, match=message):
+    with pytest.raises((ConfigCompositionException, ValueError), match=message):  # the budget when composed
         TrainDiffusionWorkspace(compose_train([*tiny_overrides([str(tmp_path / "none.zarr")]), override]),
                                 output_dir=str(tmp_path / "run"))
     assert not (tmp_path / "run").exists()
+
+
+def test_train_py_refuses_a_nonsense_setting_before_training(buffers, tmp_path):
+    """training.val_every=0 crashed after a full epoch (and its checkpoint); now nothing runs."""
+    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}  # what a user sees: no traceback
+    result = subprocess.run([sys.executable, os.path.join(REPO_ROOT, "train.py"), *tiny_overrides(buffers[:1]),
+                             "training.val_every=0", f"hydra.run.dir={tmp_path}/run"],
+                            cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 1, result.stderr[-3000:]
+    assert "training.val_every=0: expected a whole number >= 1" in result.stderr and "Traceback" not in result.stderr
+    assert not (tmp_path / "run" / "checkpoints").exists()

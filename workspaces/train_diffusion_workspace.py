@@ -121,19 +121,6 @@ def dataset_paths(cfg: DictConfig) -> list[str]:
     return paths
 
 
-POSITIVE_KEYS = ("training.num_epochs", "training.checkpoint_every", "dataloader.batch_size",
-                 "val_dataloader.batch_size")
-
-
-def check_budget(cfg: DictConfig) -> None:
-    """Counts and sizes a run cannot do without must be positive: one line naming the key."""
-    optional = [k for k in ("training.max_steps", "dataset.max_episodes") if OmegaConf.select(cfg, k) is not None]
-    for key in (*POSITIVE_KEYS, *optional):
-        value = OmegaConf.select(cfg, key)
-        if not isinstance(value, (int, float)) or isinstance(value, bool) or not value > 0:
-            raise ValueError(f"{key}={value!r}: expected a number > 0")
-
-
 class TrainDiffusionWorkspace(BaseWorkspace):
     """`run()` trains `cfg.policy` on the task's replay buffer(s) and writes checkpoints.
 
@@ -145,7 +132,6 @@ class TrainDiffusionWorkspace(BaseWorkspace):
 
     def __init__(self, cfg: DictConfig, output_dir: str | None = None,
                  choices: dict[str, str | None] | None = None):
-        check_budget(cfg)
         super().__init__(cfg, output_dir, choices)
         self.dist = Distributed.from_env()
         if self.dist.enabled:

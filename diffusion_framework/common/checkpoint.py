@@ -67,17 +67,14 @@ def _zip_trouble(f: BinaryIO, size: int) -> str:
     return f"its {size} bytes are a zip archive torch cannot read"
 
 
-def refused(path: str, err: Exception) -> CheckpointError:
-    """The error for a checkpoint that asks to run code on loading (`err`: torch's weights-only refusal)."""
+def unsafe_globals(path: str) -> list[str]:
+    """The globals beyond `SAFE_GLOBALS` that torch checkpoint (zip archive) `path` names; [] for a file
+    that is not one."""
+    safe = {f"{f.__module__}.{f.__name__}" for f in SAFE_GLOBALS}
     try:
-        wanted = [g for g in torch.serialization.get_unsafe_globals_in_checkpoint(path)
-                  if g not in {f"{f.__module__}.{f.__name__}" for f in SAFE_GLOBALS}]
-    except Exception:  # noqa: BLE001 - a file torch cannot even list: say what torch said
-        wanted = []
-    what = f"it names {wanted}" if wanted else f"torch refuses it ({str(err).splitlines()[-1][:200]})"
-    return CheckpointError(f"checkpoint {path!r} is refused: {what}, which loading would import or call; a "
-                           "checkpoint of this framework holds only tensors, numbers, strings and numpy arrays "
-                           "(files from others are data, never code)")
+        return [g for g in torch.serialization.get_unsafe_globals_in_checkpoint(path) if g not in safe]
+    except Exception:  # noqa: BLE001 - not a zip archive, or one torch cannot list: unreadable, not refused
+        return []
 
 
 def load_checkpoint(path: str | os.PathLike, required: tuple[str, ...] = ("cfg", "model"),
@@ -90,7 +87,12 @@ def load_checkpoint(path: str | os.PathLike, required: tuple[str, ...] = ("cfg",
         with torch.serialization.safe_globals(SAFE_GLOBALS):
             payload = torch.load(path, map_location=map_location, weights_only=True)
     except pickle.UnpicklingError as err:
-        raise refused(path, err) from err
+        wanted = unsafe_globals(path)
+        if wanted:
+            raise CheckpointError(f"checkpoint {path!r} is refused: it names {wanted}, which loading would import or "
+                                  "call; a checkpoint of this framework holds only tensors, numbers, strings and numpy "
+                                  "arrays (files from others are data, never code)") from err
+        raise unreadable("checkpoint", path, err, _zip_trouble) from err
     except Exception as err:  # noqa: BLE001 - unpickling raises many types; all mean "unreadable"
         raise unreadable("checkpoint", path, err, _zip_trouble) from err
     if not isinstance(payload, dict):

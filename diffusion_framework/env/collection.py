@@ -6,10 +6,13 @@ import signal
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any, Optional
 
 import numpy as np
+from omegaconf import MISSING
 from tqdm import tqdm
 
+from diffusion_framework.common.checks import COUNT, COUNT_OR_NULL, INDEX, check
 from diffusion_framework.data.contract import POSE, PWM
 from diffusion_framework.env.action_queue import ActionCounts
 from diffusion_framework.env.env import RobotEnv
@@ -207,6 +210,30 @@ def collect(env: RobotEnv, teleop: Teleop, n_episodes: int, operator: str, *, st
     return summary
 
 
+@dataclass
+class CollectConfig:
+    """collect.yaml's settings (`python collect.py operator=alice n_episodes=100`), beside its `env`, `task`
+    and `teleop` groups (each checked where it is built)."""
+
+    env: Any = MISSING
+    task: Any = MISSING
+    teleop: Any = MISSING
+    operator: str = MISSING          # who teleoperates; stored with every episode
+    # who arranges each case (stored with every episode); null: the operator (the sim: sim)
+    arranger: Optional[str] = None
+    n_episodes: int = 10             # episodes to SAVE (discarded ones are retried on the same case)
+    start_case: int = 0              # cases cycle start_case, start_case+1, ... modulo task.n_cases
+    seed: int = 0                    # episode seeds (the scene's jitter, the expert's variation) derive from it
+    max_attempts: Optional[int] = None  # give up after this many episodes (null: 3 * n_episodes + 10)
+    dataset_path: Optional[str] = "${task.dataset_path}"
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        check(self, COUNT, "n_episodes")
+        check(self, COUNT_OR_NULL, "max_attempts")
+        check(self, INDEX, "start_case", "seed")
+
+
 def run_collect(cfg) -> CollectionSummary:
     """What `collect.py` does: build env + teleop from the composed config, collect, print the summary."""
     from diffusion_framework.env.factory import make_env, make_teleop  # noqa: PLC0415
@@ -216,8 +243,8 @@ def run_collect(cfg) -> CollectionSummary:
         if teleop.help():
             print(teleop.help())  # noqa: T201 - operator instructions
         arranger = cfg.arranger or ("sim" if env.scene.simulated else str(cfg.operator))
-        summary = collect(env, teleop, int(cfg.n_episodes), str(cfg.operator), start_case=int(cfg.start_case),
-                          seed=int(cfg.seed), progress=bool(cfg.progress), max_attempts=cfg.max_attempts,
+        summary = collect(env, teleop, cfg.n_episodes, str(cfg.operator), start_case=cfg.start_case,
+                          seed=cfg.seed, progress=cfg.progress, max_attempts=cfg.max_attempts,
                           extra_meta={"arranger": str(arranger)})
     print(summary.render())  # noqa: T201 - the CLI's result
     return summary

@@ -162,7 +162,8 @@ class TerminalBallotConfig:
 class WebBallotConfig:
     """ballot=web: a page per evaluator served on `host`:`port` (0: any free port; host 0.0.0.0 to reach
     it from phones on the network, whose links then name `link_host`, by default this machine's address).
-    The page polls the server every `poll_interval_s`; in the sim `show_video` shows the trial's video."""
+    The page polls the server every `poll_interval_s` (at most `max_poll_interval_s`); in the sim
+    `show_video` shows the trial's video."""
 
     _target_: str = "diffusion_framework.eval.web_ballot.WebBallot"
     host: str = "127.0.0.1"
@@ -170,6 +171,15 @@ class WebBallotConfig:
     link_host: str | None = None
     poll_interval_s: float = 1.0
     show_video: bool = True
+    max_poll_interval_s = 60.0  # no annotation: a constant, not a setting
+
+    def __post_init__(self) -> None:
+        if not 0 <= int(self.port) <= 65535:
+            raise ValueError(f"ballot.port must be 0 (any free port) or in 1..65535, got {self.port!r}")
+        poll = self.poll_interval_s
+        if isinstance(poll, bool) or not isinstance(poll, (int, float)) or not 0 < poll <= self.max_poll_interval_s:
+            raise ValueError(f"ballot.poll_interval_s must be a finite number of seconds in "
+                             f"(0, {self.max_poll_interval_s:g}], got {poll!r}")
 
 
 SERVING_KEYS = ("host", "port", "link_host", "poll_interval_s")  # where the web ballot serves, not how people vote

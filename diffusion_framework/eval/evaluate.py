@@ -11,11 +11,12 @@ import functools
 import logging
 import os
 from contextlib import contextmanager, nullcontext
-from dataclasses import dataclass
-from typing import Any, Callable, Iterator, Mapping
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterator, List, Mapping, Optional
 
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import MISSING, DictConfig, OmegaConf
 
+from diffusion_framework.common.checks import COUNT, INDEX, check
 from diffusion_framework.common.manifest import RunManifest, policy_file_path, read_manifest, run_dir_of
 from diffusion_framework.env.config import SimEnvConfig
 from diffusion_framework.eval.ballot import PanelBallot, TerminalBallot, ballot_protocol, ballot_session, make_ballot
@@ -57,20 +58,10 @@ def eval_task(task_cfg: DictConfig, case_seed: int | None) -> tuple[DictConfig, 
     return OmegaConf.merge(task_cfg, {"sim": {"case_seed": case_seed}}), layouts
 
 
-def heldout_trials_of(cfg: DictConfig) -> int:
-    """``heldout_trials`` checked: 0 (off) or trials per case."""
-    value = cfg.heldout_trials
-    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-        raise ValueError(f"heldout_trials must be 0 (off) or a positive number of trials per case, got {value!r}")
-    return value
-
-
 def workers_of(cfg: DictConfig, ballot) -> int:
     """``workers`` checked: 1 (trials one at a time, in this process) or more worker processes, which only
     the simulation with a ballot that needs nobody at the machine allows (ballot=sim)."""
     value = cfg.workers
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"workers must be 1 (serial) or more worker processes, got {value!r}")
     if value > 1 and cfg.env.get("_target_") != SimEnvConfig._target_:
         raise ValueError(f"workers={value}: only the simulation (env=sim) runs trials in parallel; "
                          f"env._target_ is {cfg.env.get('_target_')!r} (one robot runs one trial at a time): "
@@ -201,6 +192,38 @@ def optional_timing(rollout: RolloutConfig) -> dict[str, Any]:
 
 
 @dataclass
+class EvalRealConfig:
+    """eval_real.yaml's settings (`python eval_real.py run_dir=<run> n_trials=5`), beside its `env` and
+    `ballot` groups and its `policy`, `rollout` and `logging` blocks (each checked where it is built)."""
+
+    env: Any = MISSING
+    ballot: Any = MISSING
+    policy: Any = MISSING
+    rollout: Any = MISSING
+    logging: Any = MISSING
+    run_dir: Optional[str] = MISSING  # a train.py run dir (its checkpoints/*.ckpt are swept); null: checkpoints= only
+    checkpoints: Any = None         # instead: a glob or a list of paths/globs (relative to run_dir or cwd)
+    eval_dir: Optional[str] = "${run_dir}/eval"  # votes.sqlite, trials/, report.md, best.ckpt
+    cases: Optional[List[int]] = None  # default: every case of the task, e.g. [0, 3]
+    n_trials: int = 5               # per case (the paper: 5)
+    evaluators: List[str] = field(  # the paper: four
+        default_factory=lambda: ["evaluator_1", "evaluator_2", "evaluator_3", "evaluator_4"])
+    # evaluators who teleoperated the training data are refused unless true (then recorded)
+    allow_operator_evaluators: bool = False
+    seed: int = 0                   # trial seeds derive from (seed, checkpoint, case, trial)
+    heldout_trials: int = 0         # per case: the chosen checkpoint again, on seeds no sweep trial used; 0: off
+    case_seed: Optional[int] = None  # sim: draw the cases (layouts) from this seed, not training's task.sim.case_seed
+    workers: int = 1                # >1: env=sim trials in that many processes (ballot=sim only), stored in the serial
+                                    # order, so the results are the same (diffusion_framework/eval/parallel.py)
+    stop_key: Optional[str] = "s"   # key that ends a trial early (read only when stdin is a terminal); null: none
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        check(self, COUNT, "n_trials", "workers")
+        check(self, INDEX, "heldout_trials")
+
+
+@dataclass
 class EvalPolicyConfig:
     """eval_real.yaml's `policy.*`: the EMA weights (else the raw ones), the sampler (ddim | ddpm |
     dpmsolver++ | unipc) and its steps, the precision (bf16: weights in bfloat16, fast on CPUs with
@@ -235,7 +258,7 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
 
     checkpoints = find_checkpoints(cfg.run_dir, _plain(cfg.checkpoints))
     eval_dir = cfg.eval_dir or os.path.join(str(cfg.run_dir), "eval")
-    heldout_trials = heldout_trials_of(cfg)
+    heldout_trials = cfg.heldout_trials
     run_dir = run_dir_of(checkpoints[0].path)
     manifest = read_manifest(run_dir)
     evaluators = [str(e) for e in cfg.evaluators]

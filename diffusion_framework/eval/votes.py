@@ -27,6 +27,7 @@ import json
 import os
 import functools
 import sqlite3
+import stat
 import threading
 import time
 from contextlib import contextmanager
@@ -78,6 +79,17 @@ CREATE TABLE IF NOT EXISTS vote_changes (
 """
 
 _Method = TypeVar("_Method", bound=Callable[..., Any])
+SQLITE_SIBLINGS = ("-wal", "-shm", "-journal")
+
+
+def make_private(path: str) -> None:
+    """Create the file `path` if missing, readable and writable by its owner only whatever the umask, and
+    take group and other permissions off it and its SQLite siblings (which SQLite creates with the
+    file's own mode) where an older run left them."""
+    os.close(os.open(path, os.O_RDWR | os.O_CREAT, 0o600))
+    for name in (path, *(path + suffix for suffix in SQLITE_SIBLINGS)):
+        if os.path.exists(name) and stat.S_IMODE(os.stat(name).st_mode) & 0o077:
+            os.chmod(name, 0o600)
 
 
 def _serialized(method: _Method) -> _Method:
@@ -118,6 +130,7 @@ class VoteStore:
         self.evaluators = tuple(str(e) for e in evaluators)
         os.makedirs(os.path.dirname(os.path.abspath(self.path)), exist_ok=True)
         self._lock = threading.RLock()
+        make_private(self.path)  # votes and evaluators' names: the owner's only
         self._db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)  # explicit transactions
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA synchronous=FULL")

@@ -15,6 +15,11 @@ Routes (the token is always the ``token`` query parameter):
   when open also ``"trial": {"ref", "case", "trial"}``, ``"your_vote"`` and the trial's ``"videos"``.
 - ``POST /api/vote``: body ``{"trial": <ref>, "vote": "success" | "failure"}``.
 - ``GET /video/<camera>.mp4``: the open trial's recording (sim, ``show_video``), with byte ranges.
+
+Serving phones on the network (``ballot.host=0.0.0.0``) means serving anyone there: a request must
+arrive within ``REQUEST_TIMEOUT_S``, at most ``MAX_CONNECTIONS`` are served at once (the oldest still
+arriving gives way to a new one), bodies and votes of any other shape get a 400, a client going away
+is one debug line, only the record dir's own files are served and the logs never show a token.
 """
 from __future__ import annotations
 
@@ -35,7 +40,7 @@ from typing import Any, Mapping, Sequence, TextIO
 from urllib.parse import parse_qs, quote, urlsplit
 
 from diffusion_framework.common.optional import install_command, optional
-from diffusion_framework.eval.ballot import TrialForVote
+from diffusion_framework.eval.ballot import TrialForVote, WebBallotConfig
 from diffusion_framework.eval.votes import VoteStore, VoteStoreError
 
 log = logging.getLogger(__name__)
@@ -43,9 +48,17 @@ log = logging.getLogger(__name__)
 TOKENS_FILE = "ballot_tokens.json"
 CHOICES = {"success": True, "failure": False}
 MAX_BODY_BYTES = 4096
+MAX_CONNECTIONS = 32          # served at once; a phone's page makes one request at a time
+REQUEST_TIMEOUT_S = 5.0       # for a request to arrive, and for each part of the answer to be taken
+VIDEO_CHUNK_BYTES = 1 << 16   # a video is sent in parts, each within REQUEST_TIMEOUT_S
 ANY_ADDRESS = {"", "0.0.0.0"}
 _VIDEO_PATH = re.compile(r"^/video/([A-Za-z0-9_.-]+\.mp4)$")
-_RANGE = re.compile(r"^bytes=(\d*)-(\d*)$")
+_RANGE = re.compile(r"^bytes=([0-9]{0,18})-([0-9]{0,18})$")
+_DECIMAL = re.compile(r"[0-9]+")  # ASCII digits only (str.isdigit also takes "²")
+_QUERY = re.compile(r"\?[^\s'\"]*")  # a URL's query string in a log line: where the token is
+_BUSY = json.dumps({"error": "the ballot is busy; try again"}).encode()
+_TURNED_AWAY = (b"HTTP/1.0 503 Service Unavailable\r\nContent-Type: application/json\r\nRetry-After: 1\r\n"
+                b"Content-Length: %d\r\n\r\n%s" % (len(_BUSY), _BUSY))
 
 
 class BallotRequestError(Exception):
@@ -115,10 +128,53 @@ class OpenTrial:
 
 
 def trial_videos(trial: TrialForVote) -> list[str]:
-    """The finished mp4 files (one per camera) recorded for the trial."""
+    """The finished mp4 files (one per camera) recorded for the trial: regular files of its record dir
+    (a link to a file elsewhere, a folder or a pipe named *.mp4 is none)."""
     if not trial.record_dir or not os.path.isdir(trial.record_dir):
         return []
-    return sorted(n for n in os.listdir(trial.record_dir) if n.endswith(".mp4") and not n.endswith(".part.mp4"))
+    return sorted(n for n in os.listdir(trial.record_dir) if n.endswith(".mp4") and not n.endswith(".part.mp4")
+                  and _file_inside(trial.record_dir, n))
+
+
+def _file_inside(folder: str, name: str) -> bool:
+    """Whether `name` in `folder`, all links resolved, is a regular file directly in `folder`."""
+    path = os.path.realpath(os.path.join(folder, name))
+    return os.path.dirname(path) == os.path.realpath(folder) and os.path.isfile(path)
+
+
+def redact(line: str) -> str:
+    """`line` with the query string of any URL in it (the token) replaced by ``?***``."""
+    return _QUERY.sub("?***", line)
+
+
+def parse_vote(body: bytes) -> tuple[str, str]:
+    """(trial ref, choice) of a vote's body ``{"trial": <ref>, "vote": "success" | "failure"}``; any other
+    body is a 400 naming what is wrong."""
+    try:
+        request = json.loads(body)
+    except RecursionError as err:
+        raise BallotRequestError(HTTPStatus.BAD_REQUEST, "the body is nested too deeply to be a vote") from err
+    except ValueError as err:  # not UTF-8, not JSON
+        raise BallotRequestError(HTTPStatus.BAD_REQUEST, f"the body is not JSON ({err})") from err
+    if not isinstance(request, dict) or set(request) != {"trial", "vote"}:
+        raise BallotRequestError(HTTPStatus.BAD_REQUEST, 'expected {"trial": <ref>, "vote": "success" | "failure"}, '
+                                                         f"got {_shown(request)}")
+    ref, choice = request["trial"], request["vote"]
+    if not isinstance(ref, str):
+        raise BallotRequestError(HTTPStatus.BAD_REQUEST,
+                                 f"trial must be a string (the open trial's ref), got {_shown(ref)}")
+    if not isinstance(choice, str) or choice not in CHOICES:
+        raise BallotRequestError(HTTPStatus.BAD_REQUEST, f"vote must be one of {sorted(CHOICES)}, got {_shown(choice)}")
+    return ref, choice
+
+
+def _shown(value: Any, limit: int = 80) -> str:
+    """`value`'s repr for an error message, cut to `limit` characters (its type where too deep for a repr)."""
+    try:
+        text = repr(value)
+    except RecursionError:
+        return f"a {type(value).__name__} nested too deeply"
+    return text if len(text) <= limit else text[:limit] + "…"
 
 
 class WebBallot:
@@ -128,17 +184,15 @@ class WebBallot:
 
     def __init__(self, evaluators: Sequence[str], *, host: str, port: int, link_host: str | None,
                  poll_interval_s: float, show_video: bool, out: TextIO | None = None) -> None:
-        if not 0 <= int(port) <= 65535:
-            raise ValueError(f"WebBallot: port must be 0 (any free port) or in 1..65535, got {port!r}")
-        if not poll_interval_s > 0:
-            raise ValueError(f"WebBallot: poll_interval_s must be > 0 seconds, got {poll_interval_s!r}")
+        WebBallotConfig(host=host, port=port, link_host=link_host, poll_interval_s=poll_interval_s,
+                        show_video=show_video)  # checks the settings
         self.evaluators = list(evaluators)
         self.host, self.port, self.link_host = str(host), int(port), link_host
         self.poll_interval_s, self.show_video = float(poll_interval_s), bool(show_video)
         self.out = out or sys.stdout
         self._changed = threading.Condition()  # guards everything below; notified on every vote
         self._store: VoteStore | None = None
-        self._server: ThreadingHTTPServer | None = None
+        self._server: _Server | None = None
         self._thread: threading.Thread | None = None
         self._tokens: dict[str, str] = {}
         self._open: OpenTrial | None = None
@@ -169,12 +223,10 @@ class WebBallot:
                              f"{self.evaluators}")
         self._tokens = evaluator_tokens(os.path.dirname(os.path.abspath(store.path)), self.evaluators)
         try:
-            server = ThreadingHTTPServer((self.host, self.port), _Handler)
+            server = _Server((self.host, self.port), self)
         except OSError as err:
             raise OSError(f"WebBallot: cannot listen on {self.host}:{self.port} ({err}); "
                           "choose another ballot.port (0: any free port)") from err
-        server.daemon_threads = True
-        server.ballot = self  # type: ignore[attr-defined]  # the handler's way back
         self._store, self._server = store, server
         self._thread = threading.Thread(target=server.serve_forever, name="web-ballot", daemon=True)
         self._thread.start()
@@ -255,17 +307,7 @@ class WebBallot:
         """Store the evaluator's vote on the open trial (replacing theirs while it is open); wakes the sweep."""
         with self._changed:
             evaluator = self.evaluator_of(token)
-            try:
-                request = json.loads(body)
-            except (UnicodeDecodeError, json.JSONDecodeError) as err:
-                raise BallotRequestError(HTTPStatus.BAD_REQUEST, f"the body is not JSON ({err})") from err
-            if not isinstance(request, dict) or set(request) != {"trial", "vote"}:
-                raise BallotRequestError(HTTPStatus.BAD_REQUEST,
-                                         f'expected {{"trial": <ref>, "vote": "success" | "failure"}}, got {request!r}')
-            choice, ref = request["vote"], request["trial"]
-            if choice not in CHOICES:
-                raise BallotRequestError(HTTPStatus.BAD_REQUEST,
-                                         f"vote must be one of {sorted(CHOICES)}, got {choice!r}")
+            ref, choice = parse_vote(body)
             current = self._open
             if ref in self._closed_refs or (current is not None and ref == current.ref
                                             and self._store.is_complete(current.trial.key)):
@@ -280,13 +322,95 @@ class WebBallot:
             return {"ok": True, "your_vote": choice}
 
     def video_path(self, token: str | None, name: str) -> str:
-        """The file of the open trial's video `name`, for a valid token only."""
+        """The file (links resolved) of the open trial's video `name`, for a valid token only."""
         with self._changed:
             self.evaluator_of(token)
             current = self._open
             if not self.show_video or current is None or name not in trial_videos(current.trial):
                 raise BallotRequestError(HTTPStatus.NOT_FOUND, f"no video {name!r} for the open trial")
-            return os.path.join(current.trial.record_dir, name)
+            return os.path.realpath(os.path.join(current.trial.record_dir, name))
+
+
+def _turn_away(connection: socket.socket) -> None:
+    """Answer 503 without reading the request or waiting on the client, and close the connection."""
+    try:
+        connection.setblocking(False)
+        connection.send(_TURNED_AWAY)
+    except OSError:
+        pass
+    connection.close()
+
+
+def _cut_off(connection: socket.socket) -> None:
+    """End a connection another thread serves: its reads return at once, as if the client had left."""
+    try:
+        connection.shutdown(socket.SHUT_RDWR)
+    except OSError:
+        pass
+
+
+class _Server(ThreadingHTTPServer):
+    """The ballot's HTTP server: a thread per connection and at most MAX_CONNECTIONS of them. When all are
+    taken, the oldest connection whose request has not fully arrived is cut off for the new one (a phone
+    sends its request at once), so clients that connect and send nothing can neither lock the evaluators
+    out nor use up the process's file descriptors; with none to cut off, the new one gets a 503."""
+
+    daemon_threads = True
+    request_queue_size = 64  # connections the system holds until they are accepted
+
+    def __init__(self, address: tuple[str, int], ballot: WebBallot) -> None:
+        self.ballot = ballot  # the handler's way back
+        self._lock = threading.Lock()
+        self._connections: dict[socket.socket, bool] = {}  # served now, oldest first: is its request arriving?
+        super().__init__(address, _Handler)
+
+    def process_request(self, request: socket.socket, client_address: Any) -> None:
+        if not self._admit(request):
+            _turn_away(request)
+            return
+        try:
+            super().process_request(request, client_address)
+        except BaseException:
+            self._forget(request)
+            raise
+
+    def process_request_thread(self, request: socket.socket, client_address: Any) -> None:
+        try:
+            super().process_request_thread(request, client_address)
+        finally:
+            self._forget(request)
+
+    def _admit(self, request: socket.socket) -> bool:
+        """Count `request` among the connections served, cutting off the oldest still arriving when all
+        are taken; False when every one is being answered."""
+        with self._lock:
+            if len(self._connections) >= MAX_CONNECTIONS:
+                arriving = next((c for c, waiting in self._connections.items() if waiting), None)
+                if arriving is None:
+                    return False
+                del self._connections[arriving]
+                _cut_off(arriving)
+            self._connections[request] = True
+            return True
+
+    def request_arrived(self, request: socket.socket) -> None:
+        """`request` has arrived whole (a vote: its body too) and is being answered: it is no longer cut
+        off for others."""
+        with self._lock:
+            if request in self._connections:
+                self._connections[request] = False
+
+    def _forget(self, request: socket.socket) -> None:
+        with self._lock:
+            self._connections.pop(request, None)
+
+    def handle_error(self, request: socket.socket, client_address: Any) -> None:
+        """A client that went away (or stopped reading) is one debug line; anything else a traceback."""
+        err = sys.exc_info()[1]
+        if isinstance(err, (ConnectionError, TimeoutError)):
+            log.debug("%s went away (%s)", client_address[0], type(err).__name__)
+        else:
+            super().handle_error(request, client_address)
 
 
 class _Handler(BaseHTTPRequestHandler):
@@ -294,23 +418,29 @@ class _Handler(BaseHTTPRequestHandler):
 
     server_version = "diffusion-framework-ballot"
     ROUTES = {"/": "GET", "/api/state": "GET", "/api/vote": "POST"}
+    timeout = REQUEST_TIMEOUT_S  # the connection's socket timeout
 
     def log_message(self, format: str, *args: Any) -> None:  # noqa: A002 (the base class's name)
-        log.debug("%s %s", self.address_string(), format % args)
+        log.debug("%s %s", self.address_string(), redact(format % args))
 
     @property
     def ballot(self) -> WebBallot:
         return self.server.ballot  # type: ignore[attr-defined]
 
-    def _send(self, status: HTTPStatus, body: bytes, content_type: str,
-              headers: Mapping[str, str] | None = None) -> None:
+    def _send_head(self, status: HTTPStatus, content_type: str, length: int,
+                   headers: Mapping[str, str] | None = None) -> None:
+        self.server.request_arrived(self.connection)  # type: ignore[attr-defined]  # (a vote's: already)
         self.send_response(status)
         self.send_header("Content-Type", content_type)
-        self.send_header("Content-Length", str(len(body)))
+        self.send_header("Content-Length", str(length))
         self.send_header("Cache-Control", "no-store")
         for name, value in (headers or {}).items():
             self.send_header(name, value)
         self.end_headers()
+
+    def _send(self, status: HTTPStatus, body: bytes, content_type: str,
+              headers: Mapping[str, str] | None = None) -> None:
+        self._send_head(status, content_type, len(body), headers)
         self.wfile.write(body)
 
     def _json(self, status: HTTPStatus, payload: Mapping[str, Any], headers: Mapping[str, str] | None = None) -> None:
@@ -341,17 +471,44 @@ class _Handler(BaseHTTPRequestHandler):
     do_GET = do_POST = do_PUT = do_DELETE = do_PATCH = _handle
 
     def _body(self) -> bytes:
-        length = self.headers.get("Content-Length")
-        if length is None or not length.isdigit():
-            raise BallotRequestError(HTTPStatus.BAD_REQUEST, "a vote needs a JSON body with a Content-Length")
-        if int(length) > MAX_BODY_BYTES:
-            raise BallotRequestError(HTTPStatus.REQUEST_ENTITY_TOO_LARGE,
-                                     f"a vote is at most {MAX_BODY_BYTES} bytes, got {length}")
-        return self.rfile.read(int(length))
+        """The request's body: Content-Length bytes (plain decimal, at most MAX_BODY_BYTES), arrived in time."""
+        length = (self.headers.get("Content-Length") or "").strip(" \t")
+        if not _DECIMAL.fullmatch(length):
+            raise BallotRequestError(HTTPStatus.BAD_REQUEST, "a vote needs a JSON body and its Content-Length in "
+                                                             f"decimal bytes, got Content-Length {_shown(length, 20)}")
+        if len(length) > 9 or int(length) > MAX_BODY_BYTES:  # (Python refuses int() of thousands of digits)
+            raise BallotRequestError(HTTPStatus.REQUEST_ENTITY_TOO_LARGE, f"a vote is at most {MAX_BODY_BYTES} bytes, "
+                                                                          f"got Content-Length {_shown(length, 20)}")
+        size = int(length)
+        try:
+            body = self.rfile.read(size)
+        except TimeoutError as err:
+            raise BallotRequestError(HTTPStatus.REQUEST_TIMEOUT,
+                                     f"the body did not arrive within {REQUEST_TIMEOUT_S:g} s") from err
+        if len(body) < size:
+            raise BallotRequestError(HTTPStatus.BAD_REQUEST, f"the body ended after {len(body)} of its "
+                                                             f"Content-Length {size} bytes")
+        self.server.request_arrived(self.connection)  # type: ignore[attr-defined]  # before the vote is stored
+        return body
 
     def _send_file(self, path: str) -> None:
-        """The video, whole or the byte range asked for (phone browsers play mp4 only with ranges)."""
-        size = os.path.getsize(path)
+        """The video, whole or the byte range asked for (phone browsers play mp4 only with ranges), sent
+        in parts of VIDEO_CHUNK_BYTES."""
+        with open(path, "rb") as f:
+            size = os.fstat(f.fileno()).st_size
+            start, end = self._byte_range(size)
+            partial = (start, end) != (0, size - 1)
+            self._send_head(HTTPStatus.PARTIAL_CONTENT if partial else HTTPStatus.OK, "video/mp4", end - start + 1,
+                            {"Accept-Ranges": "bytes",
+                             **({"Content-Range": f"bytes {start}-{end}/{size}"} if partial else {})})
+            f.seek(start)
+            left = end - start + 1
+            while left > 0 and (chunk := f.read(min(VIDEO_CHUNK_BYTES, left))):
+                self.wfile.write(chunk)
+                left -= len(chunk)
+
+    def _byte_range(self, size: int) -> tuple[int, int]:
+        """(first, last) byte of a file of `size` bytes that the request's Range asks for (all without one)."""
         start, end = 0, size - 1
         asked = _RANGE.match(self.headers.get("Range", ""))
         if asked and (asked.group(1) or asked.group(2)):
@@ -362,9 +519,4 @@ class _Handler(BaseHTTPRequestHandler):
             if start > end:
                 raise BallotRequestError(HTTPStatus.REQUESTED_RANGE_NOT_SATISFIABLE, f"range outside 0..{size - 1}",
                                          {"Content-Range": f"bytes */{size}"})
-        with open(path, "rb") as f:
-            f.seek(start)
-            body = f.read(end - start + 1)
-        partial = asked is not None and (start, end) != (0, size - 1)
-        self._send(HTTPStatus.PARTIAL_CONTENT if partial else HTTPStatus.OK, body, "video/mp4",
-                   {"Accept-Ranges": "bytes", **({"Content-Range": f"bytes {start}-{end}/{size}"} if partial else {})})
+        return start, end

@@ -5,7 +5,7 @@ import argparse
 from pathlib import Path
 
 from diffusion_framework.data.codecs import IMAGE_COMPRESSORS
-from diffusion_framework.data.interop import dp_zarr, lerobot_export, lerobot_import
+from diffusion_framework.data.interop import dp_zarr, lerobot_export, lerobot_import, staging
 from diffusion_framework.data.interop.importing import DEFAULT_FPS, META_DEFAULTS, parse_meta_args
 from diffusion_framework.data.interop.keymap import parse_map_args
 from diffusion_framework.data.interop.video import DEFAULT_CRF, PIX_FMTS
@@ -14,13 +14,17 @@ MAP_HELP = ("TARGET=SOURCE[+SOURCE...]: build our key TARGET from source keys, c
             "a SOURCE may be sliced: KEY[start:stop]. Replaces TARGET's defaults; TARGET= drops it. Repeatable.")
 META_HELP = ("KEY=VALUE: episode metadata for every imported episode, overriding the source "
              f"(missing fields get {', '.join(f'{k}={v!r}' for k, v in META_DEFAULTS.items())}, reported). Repeatable.")
-FORCE_HELP = "replace OUT if it exists (only once the new output is complete)"
+FORCE_HELP = ("replace OUT if it is a replay buffer, a LeRobot dataset or an empty directory (only once the new "
+              "output is complete; never the current directory or the source)")
 
 
-def _run(action) -> int:
-    """Run one conversion, printing what it reports (bad input: the CLI's one error line, exit 2)."""
+def _run(action, out: Path) -> int:
+    """Run one conversion to `out`, printing what it reports and any temporary output an earlier,
+    killed run left beside `out` (bad input: the CLI's one error line, exit 2)."""
     for line in action():
         print(line)
+    for path in staging.leftovers(out):
+        print(f"  note: {path} is left from an interrupted run (or is one still running); remove it then")
     return 0
 
 
@@ -36,7 +40,7 @@ def _import_dp(args: argparse.Namespace) -> int:
     return _run(lambda: dp_zarr.import_dp(
         args.src, args.out, overrides=parse_map_args(args.map), meta=parse_meta_args(args.meta), fps=args.fps,
         gripper_scale=args.gripper_scale, gripper_offset=args.gripper_offset, force=args.force,
-        image_compressor=args.image_compressor).lines())
+        image_compressor=args.image_compressor).lines(), args.out)
 
 
 def add_import_dp(sub: argparse._SubParsersAction) -> None:
@@ -70,7 +74,7 @@ def _export_dp(args: argparse.Namespace) -> int:
     def action():
         rb = dp_zarr.export_dp(args.buffer, args.out, image_codec=args.image_codec, force=args.force)
         return [f"wrote {args.out}: {rb.n_episodes} episodes, {rb.n_steps} steps, keys {', '.join(rb.keys())}"]
-    return _run(action)
+    return _run(action, args.out)
 
 
 def add_export_dp(sub: argparse._SubParsersAction) -> None:
@@ -96,7 +100,7 @@ def _export_lerobot(args: argparse.Namespace) -> int:
         return [f"wrote {args.out}: LeRobotDataset {info['codebase_version']}, {info['total_episodes']} episodes, "
                 f"{info['total_frames']} frames at {info['fps']:g} fps, features {', '.join(info['features'])}"
                 ] + ([f"  note: keys not exported: {', '.join(skipped)}"] if skipped else [])
-    return _run(action)
+    return _run(action, args.out)
 
 
 def add_export_lerobot(sub: argparse._SubParsersAction) -> None:
@@ -121,7 +125,7 @@ def add_export_lerobot(sub: argparse._SubParsersAction) -> None:
 def _import_lerobot(args: argparse.Namespace) -> int:
     return _run(lambda: lerobot_import.import_lerobot(
         args.src, args.out, overrides=parse_map_args(args.map), meta=parse_meta_args(args.meta), force=args.force,
-        image_compressor=args.image_compressor).lines())
+        image_compressor=args.image_compressor).lines(), args.out)
 
 
 def add_import_lerobot(sub: argparse._SubParsersAction) -> None:

@@ -5,6 +5,7 @@ imagecodecs' numcodecs codecs (JPEG 2000, JPEG XL), which are registered before 
 """
 from __future__ import annotations
 
+import math
 import os
 import zipfile
 from collections.abc import Iterator, Mapping
@@ -37,6 +38,9 @@ DP_DEFAULTS: dict[str, list[str]] = {
 }
 GRIPPER = "robot_gripper_pwm"
 LOWDIM_CHUNK_ROWS = 4096
+# An array may lack chunks (zarr reads them as its fill value: zarr 3 skips writing all-fill chunks),
+# but only this much of them: a shape declared far beyond the chunks stored is a damaged or forged file.
+MAX_FILL_BYTES = 256 << 20
 
 
 def _register_image_codecs() -> None:
@@ -70,13 +74,58 @@ def open_dp_root(path: str | os.PathLike) -> zarr.Group:
     return root
 
 
-def _read(root: zarr.Group, path: str, name: str, rows: slice | None = None) -> np.ndarray | zarr.Array:
-    """The rows of array `path` (None: the array itself, opened and so checked)."""
+def stored_chunks(root: zarr.Group, array: zarr.Array, path: str) -> int:
+    """How many chunks of `array` (at `path`) its store holds: the listed keys that name a cell of
+    its chunk grid ("3.0", or "3/0" nested)."""
+    grid = [math.ceil(s / c) for s, c in zip(array.shape, array.chunks)]
+
+    async def names() -> list[str]:
+        return [key[len(path) + 1:] async for key in root.store.list_prefix(f"{path}/")]
+
+    def in_grid(name: str) -> bool:
+        parts = name.split(".")
+        return len(parts) == len(grid) and all(p.isdecimal() and int(p) < n for p, n in zip(parts, grid))
+
+    return sum(map(in_grid, {name.replace("/", ".") for name in sync(names())}))
+
+
+def check_stored_chunks(root: zarr.Group, array: zarr.Array, path: str, name: str) -> None:
+    """The shape `array` declares, against the chunks actually stored: the ones missing (read as the
+    fill value) may hold at most MAX_FILL_BYTES, so that a few bytes of metadata cannot make the
+    import allocate gigabytes."""
+    chunk_bytes = math.prod(array.chunks) * array.dtype.itemsize
+    needed = math.prod(math.ceil(s / c) for s, c in zip(array.shape, array.chunks))
+    held = stored_chunks(root, array, path)
+    if (needed - held) * chunk_bytes > MAX_FILL_BYTES:
+        fill_gib = (needed - held) * chunk_bytes / 2**30
+        raise InteropError(f"{name}: {path} declares shape {array.shape} in {needed} chunks of {array.chunks}, "
+                           f"the store holds {held} of them: the rest would be {fill_gib:.1f} GiB of fill value; "
+                           "expected the chunks of every declared row (a damaged or forged store)")
+
+
+def _read(root: zarr.Group, path: str, name: str) -> zarr.Array | zarr.Group:
+    """The array (or group) at `path`, opened; an array's declared shape is checked against the chunks
+    stored (`check_stored_chunks`) before any of it is read."""
     try:
-        return root[path] if rows is None else np.asarray(root[path][rows])
+        item = root[path]
     except Exception as exc:  # any codec / store failure of a foreign file is bad input
-        raise InteropError(f"{name}: cannot read {path} ({type(exc).__name__}: {exc}); expected a zarr v2 array "
-                           "with a numcodecs codec (blosc, zstd, imagecodecs_jpeg2k, imagecodecs_jpegxl, ...)") from exc
+        raise _unreadable(name, path, exc) from exc
+    if isinstance(item, zarr.Array):
+        check_stored_chunks(root, item, path, name)
+    return item
+
+
+def _rows(array: zarr.Array, rows: slice, name: str, path: str) -> np.ndarray:
+    """`rows` of `array` (at `path`) decoded."""
+    try:
+        return np.asarray(array[rows])
+    except Exception as exc:  # any codec / store failure of a foreign file is bad input
+        raise _unreadable(name, path, exc) from exc
+
+
+def _unreadable(name: str, path: str, exc: Exception) -> InteropError:
+    return InteropError(f"{name}: cannot read {path} ({type(exc).__name__}: {exc}); expected a zarr v2 array "
+                        "with a numcodecs codec (blosc, zstd, imagecodecs_jpeg2k, imagecodecs_jpegxl, ...)")
 
 
 def data_keys(root: zarr.Group, name: str) -> list[str]:
@@ -85,7 +134,7 @@ def data_keys(root: zarr.Group, name: str) -> list[str]:
     async def names() -> list[str]:
         return [n async for n in root.store.list_dir("data") if not n.startswith(".")]
 
-    return sorted(k for k in sync(names()) if isinstance(_read(root, f"data/{k}", name), zarr.Array))
+    return [k for k in sorted(sync(names())) if isinstance(_read(root, f"data/{k}", name), zarr.Array)]
 
 
 def checked_episode_ends(ends: np.ndarray, rows: Mapping[str, int], name: str) -> np.ndarray:
@@ -145,8 +194,9 @@ def read_dp_episodes(root: zarr.Group, name: str, mapping: dict[str, keymap.Expr
         raise InteropError(f"{name}: no robot pose found in data/ (looked for {looked_for}); "
                            f"keys are {data_keys(root, name)}; name it with --map robot_eef_pose=...")
     used = sorted({s.key for expr in mapping.values() for s in expr})
-    ends = checked_episode_ends(_read(root, "meta/episode_ends", name, slice(None)),
-                                {k: _read(root, f"data/{k}", name).shape[0] for k in used}, name)
+    arrays = {k: _read(root, f"data/{k}", name) for k in used}  # opened and checked once
+    ends = checked_episode_ends(_rows(_read(root, "meta/episode_ends", name), slice(None), name, "meta/episode_ends"),
+                                {k: a.shape[0] for k, a in arrays.items()}, name)
     source_metas = root["meta"].attrs.get("episodes")   # written by our export-dp
     if not (isinstance(source_metas, list) and len(source_metas) == len(ends)):
         source_metas = [{} for _ in ends]
@@ -158,7 +208,7 @@ def read_dp_episodes(root: zarr.Group, name: str, mapping: dict[str, keymap.Expr
 
         def read(key: str) -> np.ndarray:
             if key not in cache:
-                cache[key] = _read(root, f"data/{key}", name, rows)
+                cache[key] = _rows(arrays[key], rows, name, f"data/{key}")
             return cache[key]
 
         data = {target: keymap.gather(expr, read) for target, expr in mapping.items()}
@@ -207,7 +257,7 @@ def export_dp(buffer: str | os.PathLike, out: str | os.PathLike, *, image_codec:
     JPEG 2000 lossless or uncompressed), meta/episode_ends, our episode metadata in meta's attributes."""
     rb = ReplayBuffer.open(buffer, mode="r")
     _dp_compressor("camera_", image_codec)  # an unknown codec fails before anything is written
-    with staged_output(out, force) as tmp:
+    with staged_output(out, force, buffer) as tmp:
         store = ZipStore(tmp, mode="w")
         try:
             root = zarr.open_group(store, mode="w", zarr_format=2)

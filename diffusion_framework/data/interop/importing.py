@@ -103,9 +103,10 @@ def complete_episode(data: dict[str, np.ndarray], meta: Mapping[str, Any], overr
 def write_buffer(out: str | os.PathLike, episodes: Iterable[tuple[dict[str, np.ndarray], dict[str, Any]]], *,
                  source: str, report: ImportReport, overrides: Mapping[str, Any], fps: float | None,
                  force: bool = False, image_compressor: str = "lz4") -> ImportReport:
-    """A new ReplayBuffer at `out` holding `episodes` ((data, meta) pairs from `source`, meta possibly
-    partial), written under a temporary name and renamed when complete (removed on any error)."""
-    with staged_output(out, force) as tmp:
+    """A new ReplayBuffer at `out` holding `episodes` ((data, meta) pairs from the path `source`, meta
+    possibly partial), written under a temporary name and renamed when complete (removed on any
+    error); `out` never replaces the source or the current directory (see `staged_output`)."""
+    with staged_output(out, force, source) as tmp:
         with ReplayBuffer.create(tmp, image_compressor=image_compressor) as rb:
             for i, (data, meta) in enumerate(episodes):
                 data, meta = complete_episode(data, meta, overrides, fps, report)

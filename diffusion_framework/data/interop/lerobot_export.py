@@ -12,7 +12,8 @@ from diffusion_framework.data.contract import ACTION_DIM
 from diffusion_framework.data.interop.errors import InteropError
 from diffusion_framework.data.interop.lerobot import (ABSOLUTE_TIMESTAMP, ACTION, CHUNKS_SIZE, CODEBASE_VERSION, DATA_PATH,
                                                       EPISODES_PATH, EXTRA_META, IMAGES, INFO_PATH, META_COLUMNS, STATE,
-                                                      STATE_NAMES, STATS_PATH, TASKS_PATH, VIDEO_PATH, pyarrow_module)
+                                                      STATE_NAMES, STATS_PATH, TASKS_PATH, VIDEO_PATH, fill_path,
+                                                      pyarrow_module)
 from diffusion_framework.data.interop.staging import staged_output
 from diffusion_framework.data.interop.video import DEFAULT_CRF, PIX_FMTS, VIDEO_CODEC_NAME, check_frame_size, video_writer
 from diffusion_framework.data.replay_buffer import ReplayBuffer, is_image_key
@@ -155,12 +156,12 @@ def export_lerobot(buffer: str | os.PathLike, out: str | os.PathLike, *, crf: in
                              *((k, pa.int64()) for k in ("frame_index", "episode_index", "index", "task_index"))])
     stats = {**{name: RunningStats() for name in data_schema.names}, **{IMAGES + c: RunningStats() for c in cameras}}
     episode_rows = []
-    with staged_output(out, force) as tmp:
-        data_path = tmp / DATA_PATH.format(chunk_index=0, file_index=0)
+    with staged_output(out, force, buffer) as tmp:
+        data_path = fill_path(tmp, DATA_PATH, "data_path", chunk_index=0, file_index=0)
         data_path.parent.mkdir(parents=True)
         writer = pa.parquet.ParquetWriter(data_path, data_schema)
-        videos = {c: video_writer(tmp / VIDEO_PATH.format(video_key=IMAGES + c, chunk_index=0, file_index=0),
-                                  fps, crf, pix_fmt) for c in cameras}
+        videos = {c: video_writer(fill_path(tmp, VIDEO_PATH, "video_path", video_key=IMAGES + c, chunk_index=0,
+                                            file_index=0), fps, crf, pix_fmt) for c in cameras}
         try:
             for i, meta in enumerate(metas):
                 ep, rows = rb.get_episode(i, keys=[*lowdim, *cameras]), rb.episode_slice(i)
@@ -182,7 +183,7 @@ def export_lerobot(buffer: str | os.PathLike, out: str | os.PathLike, *, crf: in
             writer.close()
             for video in videos.values():
                 video.close()
-        episodes_path = tmp / EPISODES_PATH.format(chunk_index=0, file_index=0)
+        episodes_path = fill_path(tmp, EPISODES_PATH, "episodes path", chunk_index=0, file_index=0)
         episodes_path.parent.mkdir(parents=True)
         columns = list(dict.fromkeys(k for row in episode_rows for k in row))
         pa.parquet.write_table(pa.table({k: [row.get(k) for row in episode_rows] for k in columns}), episodes_path)

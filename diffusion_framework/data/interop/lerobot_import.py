@@ -2,7 +2,9 @@
 from __future__ import annotations
 
 import json
+import math
 import os
+from collections import Counter
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
@@ -14,10 +16,11 @@ from diffusion_framework.data.interop import keymap
 from diffusion_framework.data.interop.errors import InteropError
 from diffusion_framework.data.interop.importing import ImportReport, write_buffer
 from diffusion_framework.data.interop.lerobot import (ABSOLUTE_TIMESTAMP, ACTION, EPISODES_PATH, EXTRA_META, IMAGES,
-                                                      INFO_PATH, META_COLUMNS, STATE, pyarrow_module)
+                                                      INFO_PATH, META_COLUMNS, STATE, fill_path, pyarrow_module)
 from diffusion_framework.data.interop.video import VideoReader
 from diffusion_framework.data.replay_buffer import is_image_key
 
+EPISODES_DIR = "meta/episodes"   # its chunk-*/file-*.parquet: one row per episode
 # Our key -> candidate source expressions: the layout our export writes (see `_lerobot_mapping` for
 # foreign camera names).
 LEROBOT_DEFAULTS: dict[str, list[str]] = {
@@ -46,6 +49,8 @@ def read_info(root: Path) -> dict[str, Any]:
         info = json.loads(path.read_text())
     except json.JSONDecodeError as exc:
         raise InteropError(f"{path}: not valid JSON ({exc})") from exc
+    if not isinstance(info, dict):
+        raise InteropError(f"{path}: holds a {type(info).__name__}; expected a JSON object")
     version = str(info.get("codebase_version", ""))
     if not version.startswith("v3"):
         raise InteropError(f"{path}: codebase_version is {version!r}; expected 'v3.x' (convert older datasets with "
@@ -53,6 +58,11 @@ def read_info(root: Path) -> dict[str, Any]:
     missing = [k for k in ("fps", "features", "data_path") if k not in info]
     if missing:
         raise InteropError(f"{path}: missing {missing}; a v3 info.json has fps, features, data_path (and video_path)")
+    fps, features = info["fps"], info["features"]
+    if not isinstance(fps, (int, float)) or isinstance(fps, bool) or not 0 < fps < math.inf:
+        raise InteropError(f"{path}: fps is {fps!r}; expected a positive number")
+    if not isinstance(features, dict) or not all(isinstance(f, dict) for f in features.values()):
+        raise InteropError(f"{path}: features must be an object of feature name -> description object")
     return info
 
 
@@ -66,18 +76,35 @@ def _read_parquet(path: Path) -> Any:
         raise InteropError(f"{path}: not a readable parquet file ({exc})") from exc
 
 
+def _count(row: Mapping[str, Any], column: str, where: Path) -> int:
+    """row[column] of the episode table, checked to be an integer >= 0 (an index or a length)."""
+    value = row.get(column)
+    if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+        raise InteropError(f"{where}: episode {row.get('episode_index')!r} has {column} {value!r}; "
+                           "expected an integer >= 0")
+    return value
+
+
 def read_episodes_table(root: Path) -> list[dict[str, Any]]:
-    """All rows of meta/episodes/*/*.parquet, by episode_index."""
+    """All rows of meta/episodes/*/*.parquet, by episode_index, each episode once."""
     pa = pyarrow_module()
-    files = sorted((root / "meta/episodes").glob("*/*.parquet"))
+    where = root / EPISODES_DIR
+    files = sorted(where.glob("*/*.parquet"))
     if not files:
-        expected = EPISODES_PATH.format(chunk_index=0, file_index=0)
-        raise InteropError(f"{root / 'meta/episodes'}: no episode files; expected {expected}")
+        expected = fill_path(root, EPISODES_PATH, "episodes", chunk_index=0, file_index=0)
+        raise InteropError(f"{where}: no episode files; expected {expected}")
     rows = pa.concat_tables([_read_parquet(f) for f in files], promote_options="default").to_pylist()
     for key in ("episode_index", "length", "data/chunk_index", "data/file_index"):
         if key not in rows[0]:
             raise InteropError(f"{files[0]}: no column {key!r}; expected LeRobot v3 episode columns "
                                "(episode_index, length, tasks, data/chunk_index, data/file_index, ...)")
+    for row in rows:
+        _count(row, "length", where)
+    counts = Counter(_count(row, "episode_index", where) for row in rows)
+    repeated = sorted(i for i, n in counts.items() if n > 1)
+    if repeated:
+        raise InteropError(f"{where}: episode_index {repeated[0]} appears {counts[repeated[0]]} times; "
+                           "expected each episode once")
     return sorted(rows, key=lambda r: r["episode_index"])
 
 
@@ -115,26 +142,62 @@ def _episode_meta(row: Mapping[str, Any]) -> dict[str, Any]:
     return meta
 
 
-def _video_location(row: Mapping[str, Any], key: str, root: Path) -> tuple[int, int, float]:
-    """(chunk_index, file_index, from_timestamp) of one episode's frames of video `key`."""
+def _video_location(row: Mapping[str, Any], key: str, fps: float, where: Path) -> tuple[int, int, int]:
+    """(chunk_index, file_index, first frame) of one episode's frames of video `key`."""
     columns = [f"videos/{key}/{c}" for c in ("chunk_index", "file_index", "from_timestamp")]
     missing = [c for c in columns if row.get(c) is None]
     if missing:
-        raise InteropError(f"{root / 'meta/episodes'}: episode {row['episode_index']} has no {missing}; "
+        raise InteropError(f"{where}: episode {row['episode_index']} has no {missing}; "
                            "expected where its frames are in each video file")
-    return int(row[columns[0]]), int(row[columns[1]]), float(row[columns[2]])
+    start = row[columns[2]]
+    if not isinstance(start, (int, float)) or not 0 <= start < math.inf:
+        raise InteropError(f"{where}: episode {row['episode_index']} has {columns[2]} {start!r}; "
+                           "expected a time >= 0 (seconds into its video file)")
+    return _count(row, columns[0], where), _count(row, columns[1], where), round(start * fps)
+
+
+def check_video_spans(rows: list[dict[str, Any]], keys: list[str], fps: float, where: Path) -> None:
+    """Each episode's frames of each video `keys` its own: no two episodes' spans (first frame,
+    length) overlap in one video file, or one episode would get another's frames."""
+    for key in keys:
+        spans = sorted((*_video_location(row, key, fps, where), _count(row, "length", where), row["episode_index"])
+                       for row in rows)
+        for (chunk, file, start, n, i), (chunk_b, file_b, start_b, n_b, i_b) in zip(spans, spans[1:]):
+            if (chunk, file) == (chunk_b, file_b) and start_b < start + n:
+                shared = f"{start_b}..{min(start + n, start_b + n_b) - 1}"
+                raise InteropError(f"{where}: episodes {i} and {i_b} share frames {shared} of {key} (chunk {chunk}, "
+                                   f"file {file}); expected each episode's own frames (videos/{key}/from_timestamp "
+                                   "and length)")
+
+
+def _data_file(root: Path, info: dict[str, Any], row: Mapping[str, Any]) -> Path:
+    """The parquet file holding an episode's rows: info.json's data_path, filled from its row."""
+    where = root / EPISODES_DIR
+    return fill_path(root, info["data_path"], f"{root / INFO_PATH}: data_path",
+                     chunk_index=_count(row, "data/chunk_index", where), file_index=_count(row, "data/file_index", where))
+
+
+def _video_file(root: Path, info: dict[str, Any], row: Mapping[str, Any], key: str) -> tuple[Path, int]:
+    """The mp4 file holding an episode's frames of video `key` (info.json's video_path, filled from
+    its row) and the episode's first frame in it."""
+    chunk, file, start = _video_location(row, key, float(info["fps"]), root / EPISODES_DIR)
+    path = fill_path(root, info.get("video_path"), f"{root / INFO_PATH}: video_path",
+                     video_key=key, chunk_index=chunk, file_index=file)
+    return path, start
 
 
 def read_lerobot_episodes(root: Path, info: dict[str, Any], mapping: dict[str, keymap.Expression],
                           report: ImportReport) -> Iterator[tuple[dict[str, np.ndarray], dict[str, Any]]]:
     """(data, meta) per episode of a LeRobot v3 dataset, mapped to our keys."""
     fps = float(info["fps"])
+    episodes = read_episodes_table(root)
+    check_video_spans(episodes, [e[0].key for t, e in mapping.items() if is_image_key(t)], fps, root / EPISODES_DIR)
     tables: dict[Path, Any] = {}
     readers: dict[str, VideoReader] = {}
     try:
-        for row in read_episodes_table(root):
+        for row in episodes:
             i, n = row["episode_index"], row["length"]
-            path = root / info["data_path"].format(chunk_index=row["data/chunk_index"], file_index=row["data/file_index"])
+            path = _data_file(root, info, row)
             if path not in tables:
                 tables.clear()  # episodes come in file order: keep one data file in memory
                 tables[path] = _read_parquet(path)
@@ -159,13 +222,12 @@ def read_lerobot_episodes(root: Path, info: dict[str, Any], mapping: dict[str, k
             for target, expression in mapping.items():
                 if is_image_key(target):
                     key = expression[0].key
-                    chunk, file, start = _video_location(row, key, root)
-                    video = root / info["video_path"].format(video_key=key, chunk_index=chunk, file_index=file)
+                    video, start = _video_file(root, info, row, key)
                     if key not in readers or readers[key].path != video:
                         if key in readers:
                             readers[key].close()
                         readers[key] = VideoReader(video, fps)
-                    data[target] = readers[key].take(round(start * fps), n)
+                    data[target] = readers[key].take(start, n)
                 else:
                     data[target] = keymap.gather(expression, read)
             if ABSOLUTE_TIMESTAMP in episode.column_names:
