@@ -6,14 +6,17 @@ import shutil
 import subprocess
 import sys
 
+import hydra
 import pytest
 import torch
 from helpers_eval import eval_overrides, shared_tiny_run
 from helpers_train import REPO_ROOT, tiny_overrides, train_workspace
+from omegaconf import OmegaConf
 from safetensors.torch import load_file, save_file
 
 from diffusion_framework.common.checkpoint import CheckpointError, load_checkpoint
 from diffusion_framework.common.manifest import policy_file_path
+from diffusion_framework.configs import compose_config
 from diffusion_framework.policy.loading import load_policy
 from diffusion_framework.policy.parts import PolicyConfigError, make_policy
 
@@ -112,14 +115,24 @@ def test_a_stored_pretrained_path_is_never_followed(run_dir, tmp_path):
 
 
 def test_the_training_config_builds_through_the_same_checks(tmp_path):
-    from diffusion_framework.configs import compose_config
     cfg = compose_config("train", tiny_overrides([str(tmp_path / "unused.zarr")]))
-    from omegaconf import OmegaConf
     policy_cfg = OmegaConf.to_container(cfg.policy, resolve=True)
     assert make_policy(policy_cfg).horizon == cfg.horizon
     policy_cfg["encoder"]["_target_"] = "torchvision.models.resnet18"
     with pytest.raises(PolicyConfigError, match=r"policy\.encoder\._target_='torchvision\.models\.resnet18'"):
         make_policy(policy_cfg)
+
+
+@pytest.mark.parametrize("encoder, denoiser", [("resnet18", "unet"), ("fpn_resnet34", "transformer")])
+def test_the_builder_gives_the_weights_hydra_instantiate_gave(tmp_path, encoder, denoiser):
+    """Same classes, arguments and order of construction: a seeded run starts from the same weights as
+    before the builder (so no learning figure moves)."""
+    cfg = compose_config("train", tiny_overrides([str(tmp_path / "unused.zarr")], encoder, denoiser))
+    torch.manual_seed(0)
+    reference = hydra.utils.instantiate(cfg.policy).state_dict()
+    torch.manual_seed(0)
+    built = make_policy(cfg.policy).state_dict()
+    assert reference.keys() == built.keys() and all(torch.equal(reference[k], built[k]) for k in reference)
 
 
 def pickled_checkpoint(path, marker) -> str:
