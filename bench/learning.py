@@ -1,19 +1,20 @@
 """Learning curves: train on a fixed buffer, roll out at step budgets, print true success as JSON lines.
 
     python bench/learning.py --buffer data/demo_pick_place_4cases_noise0.02.zarr \
-        --budgets 500,1000,2000 --seeds 0,1 --trials 5 [--eval-case-seed 1] -- experiment=cpu_demo ...
+        --budgets 500,1000,2000 --seeds 0,1 --trials 5 [--layouts train,1] -- experiment=cpu_demo ...
 
     python bench/learning.py --checkpoint <run>/checkpoints/epoch=0012.ckpt [--blind camera_0,camera_1]
 
 For every training seed, one run of max(budgets) gradient steps (the LR schedule spans that run)
 is snapshotted at each budget; each snapshot's EMA policy is rolled out on every case for
 `--trials` trials with seeds of their own (`--trial-seed` + 1000 x case + trial, not the sweep's
-hashed ones), and success is the task's predicate, not a ballot. `--eval-case-seed` draws the
-cases' layouts from another seed than the training data's, so the number is a score on layouts
-never seen; `--blind` blacks out cameras (does the policy use them?); `--checkpoint` evaluates
+hashed ones), and success is the task's predicate, not a ballot. `--layouts` names the layouts
+each snapshot is scored on: `train` (the training data's) and/or case seeds (`1`: layouts drawn
+from another seed than the training data's, never seen), one line each; `--blind` blacks out cameras (does the policy use them?); `--checkpoint` evaluates
 given checkpoints instead of training. The overrides after `--` are train.py's. One line per
-(seed, budget) or checkpoint, each with its Wilson 95% interval, and a summary per budget pooling
-all trials of all seeds (or of all the checkpoints given), with its interval.
+(seed, budget, layouts) or (checkpoint, layouts), each with its Wilson 95% interval, and a summary
+per (budget, layouts) pooling all trials of all seeds (or of all the checkpoints given), with its
+interval; the same figures as a markdown table on stderr.
 """
 from __future__ import annotations
 
@@ -63,6 +64,23 @@ class Blindfolded:
                                           generator=generator)
 
 
+def parse_case_seed(value: str) -> int:
+    try:
+        return int(value)
+    except ValueError:
+        raise SystemExit(f"--layouts: {value!r} is neither 'train' nor a case seed (an integer)") from None
+
+
+def layout_name(case_seed: int | None) -> str:
+    """'train' for the training data's layouts, else 'case_seed=<n>' (layouts never seen)."""
+    return "train" if case_seed is None else f"case_seed={case_seed}"
+
+
+def table_row(who, steps, layouts: str, k: int, n: int) -> str:
+    low, high = wilson_interval(k, n)
+    return f"| {who} | {steps} | {layouts} | {k}/{n} = {k / n:.2f} [{low:.2f}, {high:.2f}] |"
+
+
 def success_per_case(ckpt: str, cases: list[int] | None, trials: int, trial_seed: int, case_seed: int | None,
                      time_limit_s: float | None, env_overrides: list[str], blind: list[str] = ()) -> dict[int, int]:
     """Successes per case (default: every case of the task) of `trials` rollouts each."""
@@ -88,7 +106,8 @@ def main() -> None:
     parser.add_argument("--cases", default=None, help="default: every case of the task")
     parser.add_argument("--trials", type=int, default=5, help="per case and snapshot")
     parser.add_argument("--trial-seed", type=int, default=10_000)
-    parser.add_argument("--eval-case-seed", type=int, default=None, help="layouts from this case seed")
+    parser.add_argument("--layouts", default="train",
+                        help="comma-separated: 'train' (the training layouts) and/or case seeds, e.g. train,1")
     parser.add_argument("--time-limit-s", type=float, default=15.0)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--out", default=None, help="keep the runs here (default: a temporary dir)")
@@ -102,21 +121,27 @@ def main() -> None:
     budgets = sorted(int(b) for b in args.budgets.split(","))
     seeds = [int(s) for s in args.seeds.split(",")]
     blind = [k for k in args.blind.split(",") if k]
-    totals: dict[int | str, list[int]] = {}
+    layouts = [None if v == "train" else parse_case_seed(v) for v in args.layouts.split(",")]
+    totals: dict[tuple, list[int]] = {}
+    table: list[str] = []
 
     cases = [int(c) for c in args.cases.split(",")] if args.cases else None
 
     def evaluate(ckpt: str, row: dict) -> None:
-        start = time.perf_counter()
-        wins = success_per_case(ckpt, cases, args.trials, args.trial_seed, args.eval_case_seed,
-                                args.time_limit_s, args.env, blind)
-        n, k = len(wins) * args.trials, sum(wins.values())
-        total = totals.setdefault(row.get("steps", "checkpoints"), [0, 0])
-        total[0] += k
-        total[1] += n
-        print(json.dumps({"bench": "learning", **row, "successes": k, "trials": n, "success_rate": round(k / n, 3),
-                          "wilson95": [round(v, 3) for v in wilson_interval(k, n)], "per_case": wins, "eval_case_seed": args.eval_case_seed, "blind": blind,
-                          "eval_s": round(time.perf_counter() - start, 1), "overrides": args.overrides}), flush=True)
+        for case_seed in layouts:
+            start = time.perf_counter()
+            wins = success_per_case(ckpt, cases, args.trials, args.trial_seed, case_seed,
+                                    args.time_limit_s, args.env, blind)
+            n, k = len(wins) * args.trials, sum(wins.values())
+            total = totals.setdefault((row.get("steps", "checkpoints"), layout_name(case_seed)), [0, 0])
+            total[0] += k
+            total[1] += n
+            table.append(table_row(row.get("seed", row.get("checkpoint")), row.get("steps", "-"), layout_name(case_seed), k, n))
+            print(json.dumps({"bench": "learning", **row, "layouts": layout_name(case_seed), "successes": k,
+                              "trials": n, "success_rate": round(k / n, 3),
+                              "wilson95": [round(v, 3) for v in wilson_interval(k, n)], "per_case": wins,
+                              "blind": blind, "eval_s": round(time.perf_counter() - start, 1),
+                              "overrides": args.overrides}), flush=True)
 
     if args.checkpoint:
         for ckpt in args.checkpoint:
@@ -129,12 +154,15 @@ def main() -> None:
                 train_s = round(time.perf_counter() - start, 1)
                 for budget, ckpt in ckpts.items():
                     evaluate(ckpt, {"seed": seed, "steps": budget, "train_s": train_s})
-    for budget, (k, n) in totals.items():  # pooled over the seeds (or the checkpoints given)
+    for (budget, layout), (k, n) in totals.items():  # pooled over the seeds (or the checkpoints given)
         low, high = wilson_interval(k, n)
-        print(json.dumps({"bench": "learning_curve", "steps": budget, "successes": k, "trials": n,
+        table.append(table_row("**pooled**", budget, layout, k, n))
+        print(json.dumps({"bench": "learning_curve", "steps": budget, "layouts": layout, "successes": k, "trials": n,
                           "success_rate": round(k / n, 3), "wilson95": [round(low, 3), round(high, 3)],
                           **({"checkpoints": args.checkpoint} if args.checkpoint else {"seeds": seeds}),
-                          "eval_case_seed": args.eval_case_seed, "blind": blind}), flush=True)
+                          "blind": blind}), flush=True)
+    print("\n".join(["| training seed / checkpoint | steps | layouts | true success (Wilson 95%) |",
+                      "|---|---|---|---|", *table]), file=sys.stderr)
 
 if __name__ == "__main__":
     main()

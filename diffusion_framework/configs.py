@@ -54,7 +54,7 @@ SCHEMAS = {
     "eval": {"policy": EvalPolicyConfig, "rollout": RolloutConfig, "logging": EvalLoggingConfig},
     "study": {"table1": Table1, "demo_scaling": DemoScaling, "multitask_finetune": MultitaskFinetune,
               "camera_placement": CameraPlacement},
-    "study/scale": {"paper": Scale, "cpu_small": Scale},
+    "study/scale": {"paper": Scale, "cpu_small": Scale, "cpu": Scale},
     "train": {"training": TrainingConfig, "ema": EMAConfig, "dataset": DatasetConfig, "dataloader": DataLoaderConfig,
               "val_dataloader": ValDataLoaderConfig},
     "main": {"collect": CollectConfig, "eval_real": EvalRealConfig},  # collect.yaml's, eval_real.yaml's own keys

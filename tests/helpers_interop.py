@@ -122,3 +122,89 @@ def mean_abs_error(a: np.ndarray, b: np.ndarray) -> float:
 def leftovers(directory: Path, name: str) -> list[str]:
     """Anything an interrupted conversion to `directory/name` could have left behind."""
     return sorted(p.name for p in directory.iterdir() if p.name.startswith(name))
+
+
+def run(capsys, *argv) -> tuple[int, str, str]:
+    """`python -m diffusion_framework.data *argv` in this process: its exit status, stdout and stderr."""
+    from diffusion_framework.data.__main__ import main
+
+    code = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def assert_import_dp_refuses(capsys, src: Path, out_dir: Path, expected: list[str]) -> None:
+    """`import-dp src` exits 2 with one `error:` line holding each of `expected`, and leaves no output."""
+    code, out, err = run(capsys, "import-dp", src, out_dir / "out.zarr")
+    assert code == 2
+    assert err.startswith("error: ") and err.count("\n") == 1, err
+    for text in expected:
+        assert text in err, (text, err)
+    assert leftovers(out_dir, "out.zarr") == []
+
+
+def set_feature_names(root: Path, **names: object) -> Path:
+    """Rewrite the `names` of features of a LeRobot dataset's meta/info.json (a feature name's dots
+    as double underscores: observation__state=[...]), as its recorder would have written them."""
+    path = root / "meta/info.json"
+    info = json.loads(path.read_text())
+    for key, value in names.items():
+        info["features"][key.replace("__", ".")]["names"] = value
+    path.write_text(json.dumps(info))
+    return root
+
+
+def episode_stats(episodes: dict[str, list], feature: str) -> list[dict[str, np.ndarray]]:
+    """Each episode's statistics of `feature` from a LeRobot episodes table (pyarrow to_pydict),
+    its stats/<feature>/<stat> columns."""
+    prefix = f"stats/{feature}/"
+    columns = {k[len(prefix):]: v for k, v in episodes.items() if k.startswith(prefix)}
+    return [{stat: np.asarray(values[i], np.float64) for stat, values in columns.items()}
+            for i in range(len(episodes["episode_index"]))]
+
+
+def aggregate_stats(stats: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """Dataset statistics from episodes' as LeRobot's aggregate_feature_stats forms them: min of
+    mins, max of maxes, count-weighted mean, pooled variance; quantiles as an envelope (lowest
+    for q <= 50, highest above), an estimate, not the dataset's quantile."""
+    counts = np.array([s["count"][0] for s in stats], np.float64)
+    weights = counts.reshape(-1, *[1] * stats[0]["mean"].ndim) / counts.sum()
+    means = np.stack([s["mean"] for s in stats])
+    mean = (weights * means).sum(axis=0)
+    variance = (weights * (np.stack([s["std"] for s in stats]) ** 2 + (means - mean) ** 2)).sum(axis=0)
+    out = {"min": np.min([s["min"] for s in stats], axis=0), "max": np.max([s["max"] for s in stats], axis=0),
+           "mean": mean, "std": np.sqrt(variance), "count": np.array([counts.sum()])}
+    for key in (k for k in stats[0] if k.startswith("q")):
+        pick = np.min if int(key[1:]) <= 50 else np.max
+        out[key] = pick([s[key] for s in stats], axis=0)
+    return out
+
+
+def write_dp_video(path: Path, frames: np.ndarray, fps: int, pts: list[int] | None = None) -> Path:
+    """One camera's mp4 as Diffusion Policy's VideoRecorder.create_h264 writes it (PyAV, H.264 yuv420p,
+    crf 18, profile high, frame i at i / fps); `pts` (in 1 / fps) gives frames other times, e.g. gaps."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    h, w = frames.shape[1:3]
+    with av.open(str(path), mode="w") as container:
+        stream = container.add_stream("h264", rate=fps)
+        stream.width, stream.height, stream.pix_fmt = w, h, "yuv420p"
+        stream.time_base = Fraction(1, fps)
+        stream.options = {"crf": "18", "profile": "high"}
+        for t, image in zip(range(len(frames)) if pts is None else pts, frames):
+            frame = av.VideoFrame.from_ndarray(image, format="rgb24")
+            frame.pts = t
+            container.mux(stream.encode(frame))
+        container.mux(stream.encode())
+    return path
+
+
+def write_dp_real_dataset(root: Path, episodes: list[dict[str, np.ndarray]], videos: list[dict[int, np.ndarray]],
+                          fps: int = 30) -> Path:
+    """A Diffusion Policy real-robot dataset (diffusion_policy/real_world/real_env.py's layout):
+    root/replay_buffer.zarr with the low-dimensional `episodes` only (zarr v2 directory) and
+    root/videos/<episode>/<camera index>.mp4 from `videos` (per episode: camera index -> frames at `fps`)."""
+    write_zarr_v2_buffer(root / "replay_buffer.zarr", episodes, {}, zip_store=False)
+    for episode, cameras in enumerate(videos):
+        for camera, frames in cameras.items():
+            write_dp_video(root / "videos" / str(episode) / f"{camera}.mp4", frames, fps)
+    return root

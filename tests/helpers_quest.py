@@ -1,6 +1,8 @@
 """Quest captures for the tests: the oculus_reader APK's logcat lines built from known poses and buttons."""
 from __future__ import annotations
 
+from datetime import datetime, timezone
+
 import numpy as np
 
 from diffusion_framework.common.rotation import rotvec_to_matrix
@@ -22,13 +24,20 @@ def message(pose: np.ndarray | None, pressed=(), trigger=0.0, left: np.ndarray |
     return "|".join(parts) + "&" + ",".join(buttons)
 
 
-def line(t: float, text: str) -> str:
-    """A `logcat -v epoch` line of the app's tag."""
-    return f"{T0 + t:14.3f}  4321  4350 I wE9ryARX: {text}\n"
+def stamp(t: float, fmt: str = "epoch", start: float = T0) -> str:
+    """`start + t` (unix time) as logcat writes it: `-v epoch`, or threadtime (month-day time, UTC here)."""
+    if fmt == "epoch":
+        return f"{start + t:14.3f}"
+    return datetime.fromtimestamp(round(start + t, 3), timezone.utc).strftime("%m-%d %H:%M:%S.%f")[:-3]
 
 
-def frames(t0: float, t1: float, pose, **kw) -> list[str]:
-    return [line(t, message(pose, **kw)) for t in np.arange(t0, t1 - 1e-9, DT)]
+def line(t: float, text: str, fmt: str = "epoch", tag: str = "wE9ryARX", start: float = T0) -> str:
+    """A logcat line (`fmt`: epoch or threadtime) of the app's tag (or another's: `tag`), as logcat pads it."""
+    return f"{stamp(t, fmt, start)}  4321  4350 I {tag:<8}: {text}\n"
+
+
+def frames(t0: float, t1: float, pose, fmt: str = "epoch", **kw) -> list[str]:
+    return [line(t, message(pose, **kw), fmt) for t in np.arange(t0, t1 - 1e-9, DT)]
 
 
 def write(tmp_path, lines, name="capture.txt") -> str:

@@ -54,7 +54,7 @@ def make_buffer(path: str | os.PathLike, n_episodes: int = 4, length: int = 16, 
     rb = ReplayBuffer.create(path)
     try:
         for i in range(n_episodes):
-            meta = {"operator": "synth", "task": task, "case": i % 2, "camera_setup": "fixed",
+            meta = {"operator": "synth", "arranger": "zoe", "task": task, "case": i % 2, "camera_setup": "fixed",
                     "start_time": 1.7e9 + i, "fps": 10.0, "success": True}
             rb.add_episode(synthetic_episode(rng, length), meta)
     finally:

@@ -423,8 +423,49 @@ def test_evaluators_who_collected_the_training_data_are_refused_unless_allowed_a
     eval_dir = str(tmp_path / "allowed")
     summary = evaluate(_compose_eval(eval_overrides(tiny_run, eval_dir, allow_operator_evaluators="true", **panel)))
     assert summary["operator_evaluators"] == ["synth"]
-    assert "evaluators who also teleoperated the training data** (allow_operator_evaluators=true): synth" in \
+    assert "evaluators who also collected the training data** (allow_operator_evaluators=true): synth" in \
         open(os.path.join(eval_dir, "report.md")).read()
+
+
+def test_people_who_arranged_the_training_scenes_neither_judge_nor_arrange_the_trials_unless_recorded(tiny_run,
+                                                                                                      tmp_path):
+    """The paper's two operators per session (one teleoperates, one arranges the scenes) stay off the panel, and a
+    person who did not collect the data sets each trial's initial conditions; who did is recorded per trial."""
+    import csv
+
+    from diffusion_framework.data.replay_buffer import ReplayBuffer
+    from diffusion_framework.eval.evaluate import evaluate
+
+    one = {"cases": "[0]", "n_trials": 1}
+    with pytest.raises(ValueError, match=r"evaluators \['zoe'\] arranged the training scenes of .* arrangers \['zoe'\]"):
+        evaluate(_compose_eval(eval_overrides(tiny_run, str(tmp_path / "judge"), evaluators="[zoe,bob,cy,dee]", **one)))
+    with pytest.raises(ValueError, match=r"arranger \['synth'\] teleoperated the training demonstrations"):
+        evaluate(_compose_eval(eval_overrides(tiny_run, str(tmp_path / "arrange"), arranger="synth", **one)))
+    assert not (tmp_path / "judge").exists() and not (tmp_path / "arrange").exists()
+
+    eval_dir = str(tmp_path / "allowed")
+    summary = evaluate(_compose_eval(eval_overrides(tiny_run, eval_dir, arranger="zoe", allow_operator_evaluators="true",
+                                                    **{"rollout.record_video": "true"}, **one)))
+    assert summary["operator_arranger"] == "zoe" and summary["operator_evaluators"] == []
+    assert "the trials' arranger also collected the training data** (allow_operator_evaluators=true): zoe" in \
+        open(os.path.join(eval_dir, "report.md")).read()
+    rows = list(csv.DictReader(open(os.path.join(eval_dir, "trials.csv"))))
+    assert rows and {r["arranger"] for r in rows} == {"zoe"}
+    with ReplayBuffer.open(os.path.join(eval_dir, "rollouts.zarr"), mode="r") as rb:
+        assert {m["arranger"] for m in rb.episode_metas()} == {"zoe"}
+
+    sim_dir = str(tmp_path / "sim")  # unset in the simulation: the simulation arranged them
+    evaluate(_compose_eval(eval_overrides(tiny_run, sim_dir, **{"rollout.record_video": "false"}, **one)))
+    assert {r["arranger"] for r in csv.DictReader(open(os.path.join(sim_dir, "trials.csv")))} == {"sim"}
+
+
+def test_an_unset_arranger_on_hardware_is_recorded_as_unknown_with_a_warning(caplog):
+    from diffusion_framework.eval.evaluate import trial_arranger
+
+    assert trial_arranger("dee", simulated=False) == "dee" and trial_arranger(None, simulated=True) == "sim"
+    with caplog.at_level("WARNING"):
+        assert trial_arranger(None, simulated=False) == "unknown"
+    assert "arranger is not set" in caplog.text
 
 
 def test_stop_key_reads_the_terminal_without_blocking():

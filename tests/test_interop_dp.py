@@ -10,10 +10,9 @@ import zarr
 from imagecodecs.numcodecs import Jpeg2k, Jpegxl
 from zarr.storage import ZipStore
 
-from diffusion_framework.data.__main__ import main
 from diffusion_framework.data.replay_buffer import ReplayBuffer
 from helpers_data import episode_meta
-from helpers_interop import IMAGE_HW, leftovers, smooth_frames, write_zarr_v2_buffer
+from helpers_interop import IMAGE_HW, assert_import_dp_refuses, leftovers, run, smooth_frames, write_zarr_v2_buffer
 
 LENGTHS = (10, 7, 12)
 
@@ -38,12 +37,6 @@ def dp_zip(tmp_path, rng):
     episodes = [dp_episode(rng, n, 1.7e9 + 100 * i) for i, n in enumerate(LENGTHS)]
     jpeg = Jpeg2k(level=50)  # lossy, as Diffusion Policy stores its real-robot frames
     return write_zarr_v2_buffer(tmp_path / "dp.zarr.zip", episodes, {"camera_0": jpeg, "camera_1": jpeg}), episodes
-
-
-def run(capsys, *argv):
-    code = main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def test_import_dp_maps_keys_converts_gripper_and_reports_defaults(dp_zip, tmp_path, capsys):
@@ -188,10 +181,4 @@ def _truncated_zip(tmp_path, rng):
     (_truncated_zip, ["src.zarr.zip", "not a readable zip file"]),
 ], ids=["missing-key", "unknown-codec", "ends-not-increasing", "ends-mismatch", "truncated-zip"])
 def test_bad_dp_input_is_one_clear_error_and_leaves_no_output(tmp_path, rng, capsys, make_source, expected):
-    src = make_source(tmp_path, rng)
-    code, out, err = run(capsys, "import-dp", src, tmp_path / "out.zarr")
-    assert code == 2
-    assert err.startswith("error: ") and err.count("\n") == 1, err
-    for text in expected:
-        assert text in err, (text, err)
-    assert leftovers(tmp_path, "out.zarr") == []
+    assert_import_dp_refuses(capsys, make_source(tmp_path, rng), tmp_path, expected)

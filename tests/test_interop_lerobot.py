@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 
+import av
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
@@ -10,10 +11,18 @@ import pytest
 from diffusion_framework.data.__main__ import main
 from diffusion_framework.data.replay_buffer import ReplayBuffer
 from helpers_data import episode_meta
-from helpers_interop import decode_video, leftovers, mean_abs_error, smooth_frames, write_lerobot_v3
+from helpers_interop import (aggregate_stats, decode_video, episode_stats, leftovers, mean_abs_error, set_feature_names,
+                             smooth_frames, write_lerobot_v3)
 
 LENGTHS = (10, 7, 12)
-VIDEO_MAE = 2.0   # mean absolute error of our H.264 frames (crf 10, yuv444p), uint8 levels; measured ~1.2
+# Mean absolute error of our frames, uint8 levels, on these saturated 32x32 gradients: AV1 yuv420p crf 30
+# (the default, LeRobot's; measured 4.5-5.7, most of it the halved colour resolution: lossless H.264
+# yuv420p gives 3.8) and H.264 yuv444p crf 10 (measured 1.2-1.7).
+VIDEO_MAE = {"yuv420p": 7.0, "yuv444p": 2.0}
+QUANTILES = {"q01": 0.01, "q10": 0.10, "q50": 0.50, "q90": 0.90, "q99": 0.99}
+# LeRobot's end-effector names (robot_kinematic_processor: ee.x .. ee.wz, a rotation vector) and an arm's joints.
+EE_NAMES = ["ee.x", "ee.y", "ee.z", "ee.wx", "ee.wy", "ee.wz", "ee.gripper_pos"]
+JOINT_NAMES = ["shoulder_pan", "shoulder_lift", "elbow_flex", "wrist_flex", "wrist_roll", "wrist_yaw", "gripper"]
 
 
 def run(capsys, *argv):
@@ -27,7 +36,8 @@ def lerobot_dir(tmp_path, rng):
     episodes = [{"state": rng.normal(size=(n, 7)).astype(np.float32), "action": rng.normal(size=(n, 7)).astype(np.float32),
                  "front": smooth_frames(rng, n), "wrist": smooth_frames(rng, n), "task": ["pick", "place", "pick"][i]}
                 for i, n in enumerate(LENGTHS)]
-    return write_lerobot_v3(tmp_path / "so100", episodes, tasks=["pick", "place"]), episodes
+    root = write_lerobot_v3(tmp_path / "so100", episodes, tasks=["pick", "place"])
+    return set_feature_names(root, observation__state=EE_NAMES, action={"axes": EE_NAMES}), episodes
 
 
 @pytest.fixture
@@ -92,7 +102,7 @@ def test_export_lerobot_layout_read_back_with_pyarrow_and_pyav(our_buffer, tmp_p
         key = f"observation.images.{camera}"
         frames = decode_video(out / f"videos/{key}/chunk-000/file-000.mp4")
         assert len(frames) == 29
-        assert mean_abs_error(frames, our_buffer._read_all(camera)) < VIDEO_MAE
+        assert mean_abs_error(frames, our_buffer._read_all(camera)) < VIDEO_MAE["yuv420p"]
         assert episodes[f"videos/{key}/from_timestamp"] == [0.0, 1.0, 1.7]
         assert episodes[f"videos/{key}/to_timestamp"] == [1.0, 1.7, 2.9]
     stats = json.loads((out / "meta/stats.json").read_text())
@@ -107,6 +117,8 @@ def test_round_trip_ours_lerobot_ours_is_exact_for_numbers(our_buffer, tmp_path,
     code, out, err = run(capsys, "import-lerobot", tmp_path / "lerobot", tmp_path / "back.zarr")
     assert code == 0, err
     assert "filled" not in out                                             # every field came back
+    assert "robot_eef_pose <- observation.state[0:6], robot_gripper_pwm <- observation.state[6:7], " \
+           "action <- action[0:7]" in out                                  # by the names our export writes
     back = ReplayBuffer.open(tmp_path / "back.zarr")
     np.testing.assert_array_equal(back.episode_ends, our_buffer.episode_ends)
     errors = []
@@ -118,7 +130,7 @@ def test_round_trip_ours_lerobot_ours_is_exact_for_numbers(our_buffer, tmp_path,
         errors += [mean_abs_error(got[c], ours[c]) for c in ("camera_0", "camera_1")]
         meta = back.episode_meta(i)
         assert meta.pop("imported_from")["episode"] == i and meta == our_buffer.episode_meta(i)
-    assert max(errors) < VIDEO_MAE, errors
+    assert max(errors) < VIDEO_MAE["yuv420p"], errors
 
 
 def test_export_lerobot_checks_frame_sizes_first_and_refuses_to_overwrite(our_buffer, tmp_path, rng, capsys):
@@ -155,9 +167,15 @@ def test_import_lerobot_with_a_foreign_state_needs_a_key_map(lerobot_dir, tmp_pa
     src, episodes = lerobot_dir
     info = json.loads((src / "meta/info.json").read_text())
     info["features"]["observation.state"]["shape"] = [14]
+    info["features"]["observation.state"]["names"] = EE_NAMES   # 7 names for 14 columns: not the columns' names
     (src / "meta/info.json").write_text(json.dumps(info))
     code, _, err = run(capsys, "import-lerobot", src, tmp_path / "out.zarr")
-    assert code == 2 and "observation.state has shape [14]" in err and "--map robot_eef_pose=" in err
+    assert code == 2 and "observation.state has names ['ee.x', " in err and "not one per column of its shape [14]" in err
+    assert "--map robot_eef_pose=observation.state[0:6] --map robot_gripper_pwm=observation.state[6:7]" in err
+    assert "our robot_eef_pose, robot_gripper_pwm (" in err and "action is named" not in err   # action's are ours
+    set_feature_names(src, observation__state=None)             # without names, only 7 columns are read as ours
+    code, _, err = run(capsys, "import-lerobot", src, tmp_path / "out.zarr")
+    assert code == 2 and "observation.state has no names and shape [14]" in err, err
     code, _, err = run(capsys, "import-lerobot", src, tmp_path / "out.zarr", "--map", "robot_eef_pose=action[1:7]",
                        "--map", "robot_gripper_pwm=observation.state[0:1]", "--map", "camera_1=")
     assert code == 0, err
@@ -165,3 +183,90 @@ def test_import_lerobot_with_a_foreign_state_needs_a_key_map(lerobot_dir, tmp_pa
     np.testing.assert_array_equal(got["robot_eef_pose"], episodes[0]["action"][:, 1:])
     np.testing.assert_array_equal(got["robot_gripper_pwm"], episodes[0]["state"][:, :1])
     assert "camera_1" not in got
+
+
+@pytest.mark.parametrize("state_names, action_names, pose, gripper, action_columns", [
+    (EE_NAMES, {"axes": EE_NAMES}, slice(0, 6), slice(6, 7), [0, 1, 2, 3, 4, 5, 6]),  # LeRobot's ee.* spelling
+    ({"motors": ["gripper.pos", "x", "y", "z", "rx", "ry", "rz"]},                     # ours, the gripper first
+     {"ee.gripper_pos": 0, **{n: i + 1 for i, n in enumerate(EE_NAMES[:6])}},           # name -> column
+     slice(1, 7), slice(0, 1), [1, 2, 3, 4, 5, 6, 0]),
+    (None, None, slice(0, 6), slice(6, 7), [0, 1, 2, 3, 4, 5, 6]),                     # no names: ours, reported
+])
+def test_import_lerobot_takes_state_and_action_columns_by_their_names(lerobot_dir, tmp_path, capsys, state_names,
+                                                                      action_names, pose, gripper, action_columns):
+    src, episodes = lerobot_dir
+    set_feature_names(src, observation__state=state_names, action=action_names)
+    code, out, err = run(capsys, "import-lerobot", src, tmp_path / "out.zarr")
+    assert code == 0, err
+    got = ReplayBuffer.open(tmp_path / "out.zarr").get_episode(2)
+    np.testing.assert_array_equal(got["robot_eef_pose"], episodes[2]["state"][:, pose])
+    np.testing.assert_array_equal(got["robot_gripper_pwm"], episodes[2]["state"][:, gripper])
+    np.testing.assert_array_equal(got["action"], episodes[2]["action"][:, action_columns])
+    assert f"robot_eef_pose <- observation.state[{pose.start}:{pose.stop}]" in out
+    assert ("observation.state has no names: read as ours, x y z rx ry rz gripper_pwm" in out) == (state_names is None)
+    assert ("action has no names" in out) == (action_names is None)
+
+
+@pytest.mark.parametrize("names", [JOINT_NAMES, ["x", "y", "z", "roll", "pitch", "yaw", "gripper"]])  # joints, Euler
+def test_import_lerobot_refuses_names_that_are_not_ours_naming_them_until_mapped(lerobot_dir, tmp_path, capsys, names):
+    src, episodes = lerobot_dir
+    set_feature_names(src, observation__state=names, action={"motors": names})
+    code, _, err = run(capsys, "import-lerobot", src, tmp_path / "out.zarr")
+    assert code == 2 and err.count("\n") == 1 and "so100/meta/info.json" in err, err
+    assert f"observation.state is named {names!r}; action is named {names!r}" in err
+    assert "our robot_eef_pose, action (" in err                            # the gripper column is named
+    assert "--map robot_eef_pose=observation.state[0:6] --map action=action[0:7]" in err
+    assert leftovers(tmp_path, "out.zarr") == []
+    code, out, err = run(capsys, "import-lerobot", src, tmp_path / "out.zarr",
+                         "--map", "robot_eef_pose=observation.state[0:6]", "--map", "action=action")
+    assert code == 0, err
+    got = ReplayBuffer.open(tmp_path / "out.zarr").get_episode(1)
+    np.testing.assert_array_equal(got["robot_eef_pose"], episodes[1]["state"][:, :6])
+    np.testing.assert_array_equal(got["robot_gripper_pwm"], episodes[1]["state"][:, 6:])   # "gripper", by name
+    np.testing.assert_array_equal(got["action"], episodes[1]["action"])
+
+
+def test_export_lerobot_stats_have_lerobots_quantiles_per_episode_and_overall(our_buffer, tmp_path, capsys):
+    out = tmp_path / "lerobot"
+    assert run(capsys, "export-lerobot", our_buffer.path, out)[0] == 0
+    stats = json.loads((out / "meta/stats.json").read_text())
+    data = pq.read_table(out / "data/chunk-000/file-000.parquet").to_pydict()
+    episodes = pq.read_table(out / "meta/episodes/chunk-000/file-000.parquet").to_pydict()
+    ends = np.cumsum(LENGTHS)
+    columns = {k: np.asarray(v, np.float64).reshape(29, -1) for k, v in data.items()}
+    for camera in ("camera_0", "camera_1"):   # per channel, of the frames scaled to [0, 1], as LeRobot's
+        columns[f"observation.images.{camera}"] = our_buffer._read_all(camera).reshape(29, -1, 3) / 255.0
+    assert set(stats) == set(columns)
+    for feature, values in columns.items():
+        image = feature.startswith("observation.images.")
+        per_episode = episode_stats(episodes, feature)
+        for rows, got in [(values, stats[feature]), *zip(np.split(values, ends[:-1]), per_episode)]:
+            flat = rows.reshape(-1, 3) if image else rows     # all pixels of each channel
+            assert set(got) == {"min", "max", "mean", "std", "count", *QUANTILES}, feature
+            assert got["count"] == [len(rows)], feature      # frames, also for images
+            expected = {"min": flat.min(0), "max": flat.max(0), "mean": flat.mean(0), "std": flat.std(0),
+                        **{k: np.quantile(flat, q, axis=0) for k, q in QUANTILES.items()}}
+            for stat, value in expected.items():
+                shape = (3, 1, 1) if image else value.shape
+                np.testing.assert_allclose(got[stat], value.reshape(shape), rtol=1e-9, atol=1e-12, err_msg=f"{feature} {stat}")
+        merged = aggregate_stats(per_episode)                # what LeRobot's edit and merge tools rebuild
+        assert set(merged) == set(stats[feature])            # (its quantiles an envelope of the episodes')
+        for stat in ("min", "max", "mean", "std", "count"):   # (pooling 1.7e9 s timestamps costs ~1e-8 of their std)
+            np.testing.assert_allclose(merged[stat], stats[feature][stat], rtol=1e-6, atol=1e-12, err_msg=f"{feature} {stat}")
+
+
+def test_export_lerobot_videos_default_to_lerobots_av1_yuv420p_and_keep_yuv444p_as_an_option(our_buffer, tmp_path,
+                                                                                              capsys):
+    for pix_fmt, argv, codec in [("yuv420p", [], "av1"), ("yuv444p", ["--pix-fmt", "yuv444p"], "h264")]:
+        out = tmp_path / pix_fmt
+        assert run(capsys, "export-lerobot", our_buffer.path, out, *argv)[0] == 0
+        video = out / "videos/observation.images.camera_0/chunk-000/file-000.mp4"
+        with av.open(str(video)) as container:
+            stream = container.streams.video[0]
+            assert (stream.codec.canonical_name, stream.codec_context.pix_fmt) == (codec, pix_fmt)
+        info = json.loads((out / "meta/info.json").read_text())["features"]["observation.images.camera_0"]["info"]
+        assert (info["video.codec"], info["video.pix_fmt"], info["video.g"]) == (codec, pix_fmt, 2)
+        assert mean_abs_error(decode_video(video), our_buffer._read_all("camera_0")) < VIDEO_MAE[pix_fmt]
+    code, _, err = run(capsys, "export-lerobot", our_buffer.path, tmp_path / "no", "--vcodec", "av1", "--pix-fmt", "yuv444p")
+    assert code == 2 and "av1 video (libsvtav1) encodes yuv420p, not 'yuv444p'; use --vcodec h264" in err, err
+    assert leftovers(tmp_path, "no") == []

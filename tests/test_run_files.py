@@ -41,7 +41,7 @@ def test_the_manifest_records_choices_split_demos_and_normalizer(run):
             chosen = select_episodes(rb.episode_metas(), {"case": [0]})
         assert chosen == [0, 2, 4] and not set(split["train"]) & set(split["val"])
         assert sorted(split["train"] + split["val"]) == chosen and len(split["val"]) == 1
-    assert manifest.n_demos == 6 and manifest.operators == ["synth"]
+    assert manifest.n_demos == 6 and manifest.operators == ["synth"] and manifest.arrangers == ["zoe"]
     assert (manifest.n_obs_steps, manifest.horizon, manifest.n_action_steps, manifest.image_size, manifest.seed) == (
         2, 8, 4, [16, 16], 42)
     state = ws.eval_policy.normalizer.state_dict()
@@ -61,6 +61,11 @@ def test_a_resumed_run_keeps_its_manifest_and_refuses_another_split(tmp_path):
     assert open(manifest_path(tmp_path / "run")).read() == before
     with pytest.raises(ValueError, match=r"training.resume=true: this config gives other \['val_ratio', 'splits'\]"):
         train_workspace([*base, "training.resume=true", "dataset.val_ratio=0.5"], tmp_path / "run").setup()
+    older = {k: v for k, v in json.loads(before).items() if k != "arrangers"}  # a run from before arrangers were kept
+    with open(manifest_path(tmp_path / "run"), "w") as f:
+        json.dump(older, f)
+    assert read_manifest(tmp_path / "run").arrangers is None
+    train_workspace([*base, "training.resume=true"], tmp_path / "run").setup()  # still resumes
 
 
 def test_the_policy_file_gives_the_ema_policy_of_the_checkpoint(run):
@@ -124,6 +129,7 @@ def test_the_eval_report_describes_the_run_from_its_manifest_without_the_trainin
     overrides = eval_overrides("null", eval_dir, cases="[0]", n_trials=1, **{"rollout.record_video": "false"})
     summary = evaluate(compose_config("eval_real", [*overrides, f"checkpoints=['{ckpt}']"]))
     assert (summary["task"], summary["architecture"], summary["n_demos"]) == ("pick_place", "Res18/UNet", 4)
-    assert summary["operators"] == ["synth"]  # who teleoperated them, from the manifest too
-    assert "(Res18/UNet, trained on 4 demos teleoperated by synth)" in open(os.path.join(eval_dir, "report.md")).read()
+    assert summary["operators"] == ["synth"] and summary["arrangers"] == ["zoe"]  # who collected them, from the manifest
+    assert "(Res18/UNet, trained on 4 demos teleoperated by synth, scenes arranged by zoe)" in \
+        open(os.path.join(eval_dir, "report.md")).read()
     assert os.path.realpath(os.path.join(eval_dir, "best.safetensors")) == os.path.realpath(policy_file_path(ckpt))

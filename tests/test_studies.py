@@ -66,6 +66,25 @@ def test_table1_trains_every_task_with_every_architecture_at_its_demo_count():
     assert small.task.image_size == [32, 32] and small.task.n_cases == 2 and small.training.max_steps == 50
 
 
+def test_the_cpu_scale_trains_each_task_for_its_budget_on_the_papers_data_and_holds_out_trials():
+    commands = planned("table1", "study/scale=cpu", "study.architectures=[res18_unet]")
+    for script, *overrides in commands:
+        compose_config(script.removesuffix(".py"), overrides)
+    budgets = {}
+    for script, *overrides in commands:
+        if script == "train.py":
+            cfg = compose_config("train", overrides)
+            assert cfg.task.image_size == [32, 32] and cfg.task.n_cases == task_facts(cfg.task.name).n_cases
+            budgets[cfg.task.name] = cfg.training.max_steps
+        if script == "eval_real.py":
+            assert compose_config("eval_real", overrides).heldout_trials == 3
+    multi_step = {"block_pick", "ring_toss", "cup_stack", "which_cube"}
+    assert budgets == {task: 12000 if task in multi_step else 6000 for task in PAPER_TABLE1}
+    demos = {c[1].removeprefix("task="): int(next(o for o in c if o.startswith("n_episodes=")).split("=")[1])
+             for c in commands if c[0] == "collect.py"}
+    assert demos == {task: int(task_facts(task).paper.n_demos) for task in PAPER_TABLE1}
+
+
 def collected(name: str) -> dict[str, int]:
     """task -> demonstrations each collect stage of the study's dry run asks for."""
     return {c[1].removeprefix("task="): int(next(o for o in c if o.startswith("n_episodes=")).split("=")[1])
@@ -127,6 +146,8 @@ def test_cells_and_the_operator_split_of_table1():
                "best": {"vpr": 0.5, "ci_low": 0.2, "ci_high": 0.8, "positives": 2, "n": 4, "checkpoint": "e",
                         "true_success": {"success": 0.75, "positives": 3, "n": 4}}}
     assert vpr_cell(summary) == "0.50 (2/4), true 3/4" and vpr_cell(None) == "-"
+    heldout = {**summary, "best_heldout": {"true_success": {"success": 0.6, "positives": 3, "n": 5}}}
+    assert vpr_cell(heldout) == "0.50 (2/4), true 3/4; held-out true 0.60 (3/5)"
     runs = [{**summary, "operators": ["alice"]}, {**summary, "operators": ["bob"],
                                                    "best": {**summary["best"], "vpr": 0.25}}]
     assert len(table1(runs)) == 1  # one cell: the best of the two

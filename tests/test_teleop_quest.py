@@ -7,6 +7,7 @@ import subprocess
 import sys
 import threading
 import time
+from datetime import datetime, timezone
 
 import numpy as np
 import pytest
@@ -20,7 +21,8 @@ from diffusion_framework.env.robots.base import GripperPWM, RobotState
 from diffusion_framework.env.teleop import quest
 from diffusion_framework.env.teleop.base import TeleopEvent
 from diffusion_framework.env.teleop.quest import QuestTeleopConfig
-from diffusion_framework.env.teleop.quest_stream import MalformedLine, parse_line, parse_samples, replay_lines
+from diffusion_framework.env.teleop.quest_stream import (MalformedLine, open_replay, parse_line, parse_samples,
+                                                         replay_lines)
 from helpers_quest import DT, T0, frames, line, message, transform, write
 
 PWM = GripperPWM(1000, 2000)
@@ -64,6 +66,76 @@ def test_replay_keeps_the_captures_timing(tmp_path):
     start = time.monotonic()
     assert len([x for x in replay_lines(path, threading.Event()) if "wE9ryARX" in x]) == 26
     assert 0.45 <= time.monotonic() - start < 0.8
+
+
+def plain_logcat_capture(fmt: str) -> list[str]:
+    """0.3 s of frames (moving, A pressed midway, the trigger easing in) among other apps' lines, as
+    `adb logcat` writes them with no tag filter: one line of another tag even names the app's tag."""
+    out = [line(-0.5, "Start proc 4321:com.rail.oculus.teleop/u0a98 for top-activity", fmt, "ActivityManager")]
+    for k, t in enumerate(np.arange(0.0, 0.3 - 1e-9, DT)):
+        pose = transform([0.1 + 0.2 * t, 1.0, -0.4], [0.0, t, 0.0])
+        out.append(line(t, message(pose, ("A",) if 5 <= k < 9 else (), trigger=t), fmt))
+        if k % 4 == 0:
+            out.append(line(t + 0.005, "FPS=72/72,Prd=34ms,Tear=0", fmt, "VrApi"))
+            out.append(line(t + 0.007, "watching logcat for wE9ryARX frames", fmt, "Zygote"))
+    return out
+
+
+def test_a_plain_adb_logcat_capture_replays_as_its_epoch_twin(tmp_path):
+    """`adb logcat > take.txt` (threadtime, every app's lines) replays the same samples at the same relative
+    times as the same capture in `-v epoch`; other tags' lines are ignored, not counted as malformed."""
+    replays = {}
+    for fmt in ("epoch", "threadtime"):
+        path, skipped = write(tmp_path, plain_logcat_capture(fmt), f"{fmt}.txt"), []
+        start = time.monotonic()
+        lines = replay_lines(open_replay(path), threading.Event())
+        replays[fmt] = [(time.monotonic() - start, s) for s in parse_samples(lines, lambda: skipped.append(1))]
+        assert not skipped
+    (epoch, threadtime) = replays["epoch"], replays["threadtime"]
+    assert len(epoch) == len(threadtime) == 15
+    for (_, a), (_, b) in zip(epoch, threadtime):
+        np.testing.assert_array_equal(a.poses["r"], b.poses["r"])
+        assert a.pressed == b.pressed and a.analog == b.analog
+    recorded = {fmt: np.array([s.time for _, s in r]) for fmt, r in replays.items()}
+    np.testing.assert_allclose(np.diff(recorded["threadtime"]), np.diff(recorded["epoch"]), atol=1e-6)
+    for fmt, replay in replays.items():
+        arrived, due = np.array([w for w, _ in replay]), recorded[fmt] - recorded[fmt][0]
+        assert np.all(arrived - arrived[0] >= due - 0.005) and arrived[-1] - arrived[0] < due[-1] + 0.15, fmt
+
+
+@pytest.mark.parametrize("start", [datetime(2023, 12, 16, 23, 59, 59, 950000, timezone.utc),   # midnight
+                                   datetime(2023, 12, 31, 23, 59, 59, 950000, timezone.utc),   # new year
+                                   datetime(2023, 2, 28, 23, 59, 59, 950000, timezone.utc)])   # no Feb 29
+def test_threadtime_time_goes_on_past_midnight(tmp_path, start):
+    """Threadtime has no year and the parser uses the time of day: past midnight a day is counted on, so
+    time stays monotonic (the month-day, Dec 31 -> Jan 1 or Feb 28 -> Mar 1, does not matter)."""
+    lines = [line(t, message(transform([t, 1.0, 0.0])), "threadtime", start=start.timestamp())
+             for t in np.arange(0.0, 0.2 - 1e-9, DT)]
+    assert lines[0].startswith(start.strftime("%m-%d 23:59:59.950")) and " 00:00:00.010 " in lines[3]
+    samples = list(parse_samples(lines))
+    np.testing.assert_allclose(np.diff([s.time for s in samples]), DT, atol=1e-6)
+    begun = time.monotonic()
+    assert len(list(replay_lines(write(tmp_path, lines), threading.Event()))) == 11  # with the header line
+    assert 0.17 <= time.monotonic() - begun < 0.5  # paced across midnight: neither a day's wait nor a rush
+
+
+@pytest.mark.parametrize("body, problem", [
+    ([f"I/wE9ryARX( 4321): {message(transform([0, 1.0, 0]))}\n"] * 3,  # `adb logcat -v brief`
+     r"line 2 is not a logcat line in a format we read: 'I/wE9ryARX\( 4321\)"),
+    (frames(0.0, 0.1, transform([0, 1.0, 0])) + frames(0.1, 0.2, transform([0, 1.0, 0]), "threadtime"),
+     "line 7 is threadtime but line 2 is epoch"),
+    ([line(0.0, "Displayed com.rail.oculus.teleop/.MainActivity", tag="ActivityManager")],
+     "it has no line of the oculus_reader app .tag wE9ryARX."),
+    ([line(0.0, "hello"), line(0.02, "world")],
+     "none of its frames parses .the first, line 2: expected <transforms>&<buttons>"),
+])
+def test_a_capture_in_no_format_we_read_is_refused_by_name(tmp_path, body, problem):
+    path = write(tmp_path, body, "take.txt")
+    with pytest.raises(RuntimeError, match=f"the capture '.*take.txt' cannot be replayed: {problem}") as err:
+        teleop(path).start()
+    assert "1700000000.123  1234  1250 I wE9ryARX" in str(err.value)  # the formats read, by example
+    assert "11-14 22:13:20.123  1234  1250 I wE9ryARX" in str(err.value)
+    assert str(err.value).endswith("`adb logcat -v epoch -s wE9ryARX > take.txt`")
 
 
 def test_replayed_motion_maps_onto_the_arm_through_the_clutch_buttons_and_trigger(tmp_path):
@@ -128,6 +200,30 @@ def test_discard_malformed_lines_a_gap_and_the_end_of_the_stream(tmp_path, caplo
     assert tele.reader.malformed == 4
 
 
+def test_head_motion_while_clutched_does_not_jump_the_arm_but_while_following_it_moves_it(tmp_path):
+    """The app logs the controller relative to the headset. Segments of 0.2 s: following; B held while
+    the head turns 10 degrees (the controller still); B released: re-anchored there, no jump; the head
+    turned back while following: the target moves ~9 cm (hand 0.5 m away) and 10 degrees."""
+    hand = transform([0.0, 0.0, -0.5])  # in the room: 0.5 m in front of the head
+    turned = np.linalg.inv(transform([0, 0, 0], [0, np.radians(10), 0])) @ hand  # as the app logs it
+    segments = [(hand, ()), (turned, ("B",)), (turned, ()), (hand, ())]
+    lines = [x for k, (pose, pressed) in enumerate(segments) for x in frames(0.2 * k, 0.2 * (k + 1), pose,
+                                                                             pressed=pressed)]
+    tele = teleop(write(tmp_path, lines), max_step_m=1.0, max_step_rad=1.0)  # unclipped: the whole move
+    tele.start()
+    start = time.monotonic()
+    try:
+        cmds = [read_at(tele, start, 0.2 * k + 0.1) for k in range(4)]
+    finally:
+        tele.stop()
+    np.testing.assert_allclose(cmds[0].target_pose, ROBOT, atol=1e-9)
+    assert cmds[1].target_pose is None
+    np.testing.assert_allclose(cmds[2].target_pose, ROBOT, atol=1e-9)  # re-anchored at the release: no jump
+    moved = cmds[3].target_pose - ROBOT
+    assert np.linalg.norm(moved[:3]) == pytest.approx(2 * 0.5 * np.sin(np.radians(5)), abs=1e-5)  # 8.7 cm
+    assert rotation_distance(cmds[3].target_pose[3:], ROBOT[3:]) == pytest.approx(np.radians(10), abs=1e-5)
+
+
 def test_a_missing_replay_file_names_itself(tmp_path):
     with pytest.raises(RuntimeError, match="cannot read the replay file .*nope.txt"):
         teleop(str(tmp_path / "nope.txt")).start()
@@ -174,7 +270,17 @@ class FakeClient:
         FakeClient.commands.append(cmd)
         if stream:
             return FakeConnection(FakeClient.data)
-        return "package:com.rail.oculus.teleop" if cmd.startswith("pm list") else ""
+        return "package:com.rail.oculus.teleop" if cmd.startswith("pm list") and FakeClient.installed else ""
+
+    def install(self, path_or_url, nolaunch=False, uninstall=False, silent=False, callback=None,
+                flags=["-r", "-t"]):  # noqa: B006 - adbutils' signature
+        """AdbDevice.install: push, then `pm install <flags>`, which a test-only (debug) APK needs -t for."""
+        import adbutils
+
+        FakeClient.commands.append(f"pm install {' '.join(flags)} {path_or_url}")
+        if "-t" not in flags:
+            raise adbutils.AdbInstallError("Failure [INSTALL_FAILED_TEST_ONLY: installPackageLI]")
+        FakeClient.installed = True
 
 
 @pytest.fixture
@@ -182,7 +288,7 @@ def fake_adb(monkeypatch):
     import adbutils
 
     monkeypatch.setattr(adbutils, "AdbClient", FakeClient)
-    FakeClient.devices, FakeClient.commands = {"1WMHH000X00000": "device"}, []
+    FakeClient.devices, FakeClient.commands, FakeClient.installed = {"1WMHH000X00000": "device"}, [], True
     return FakeClient
 
 
@@ -227,11 +333,28 @@ def test_live_adb_problems_name_what_to_check(fake_adb, devices, kw, message_):
 
 def test_a_missing_apk_or_adbutils_says_what_to_install(fake_adb, monkeypatch):
     monkeypatch.setattr(FakeClient, "shell", lambda self, cmd, stream=False: "")
-    with pytest.raises(RuntimeError, match="adb install teleop-debug.apk .*rail-berkeley/oculus_reader"):
+    with pytest.raises(RuntimeError, match=r"rail-berkeley/oculus_reader.*quest install teleop-debug.apk, or "
+                                           r"adb install -r -t teleop-debug.apk$"):
         teleop("adb").start()
     monkeypatch.setitem(sys.modules, "adbutils", None)
     with pytest.raises(MissingExtraError, match=r"^teleop=quest source=adb needs adbutils: pip install -e '\.\[quest\]'$"):
         teleop("adb").start()
+
+
+def test_install_puts_the_debug_apk_on_as_test_only_and_refuses_an_lfs_pointer(fake_adb, tmp_path, capsys):
+    """`quest install APK` as upstream's install(test=True): `pm install -r -t`, which the debug APK needs."""
+    fake_adb.installed = False
+    apk = tmp_path / "teleop-debug.apk"
+    apk.write_bytes(b"PK\x03\x04" + bytes(60))
+    quest.main(["install", str(apk)])
+    assert fake_adb.commands[0] == f"pm install -r -t {apk}" and fake_adb.installed
+    assert "installed on the Quest" in capsys.readouterr().out
+    apk.write_text("version https://git-lfs.github.com/spec/v1\noid sha256:ea98\nsize 27000000\n")
+    with pytest.raises(RuntimeError, match="is a Git LFS pointer, not the APK; `git lfs install && git lfs pull`"):
+        quest.main(["install", str(apk)])
+    with pytest.raises(RuntimeError, match="cannot read the APK .*nope.apk"):
+        quest.main(["install", str(tmp_path / "nope.apk")])
+    assert len(fake_adb.commands) == 2  # neither reached the headset
 
 
 def test_bad_config_values_are_named():

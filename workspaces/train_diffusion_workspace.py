@@ -21,8 +21,8 @@ from tqdm.auto import tqdm
 from diffusion_framework.common.checkpoint import copy_checkpoint, load_checkpoint
 from diffusion_framework.common.distributed import Distributed, GlobalBatchSampler
 from diffusion_framework.common.logging import RunLogger, run_tags
-from diffusion_framework.common.manifest import (RunManifest, architecture_label, manifest_path, policy_file_path,
-                                                 read_manifest, write_manifest)
+from diffusion_framework.common.manifest import (ADDED_LATER, RunManifest, architecture_label, manifest_path,
+                                                 policy_file_path, read_manifest, write_manifest)
 from diffusion_framework.data.contract import POSITION, PWM
 from diffusion_framework.data.dataset import EpisodeDataset
 from diffusion_framework.model.ema import EMA
@@ -349,7 +349,8 @@ class TrainDiffusionWorkspace(BaseWorkspace):
             filters=OmegaConf.to_container(cfg.dataset.filters, resolve=True) if cfg.dataset.filters else None,
             val_ratio=float(cfg.dataset.val_ratio), max_episodes=cfg.dataset.max_episodes, splits=splits,
             n_demos=sum(len(s["train"]) + len(s["val"]) for s in splits),
-            operators=sorted(self.train_set.operators | self.val_set.operators), normalizer=normalizer,
+            operators=sorted(self.train_set.operators | self.val_set.operators),
+            arrangers=sorted(self.train_set.arrangers | self.val_set.arrangers), normalizer=normalizer,
             n_obs_steps=int(cfg.n_obs_steps), horizon=int(cfg.horizon), n_action_steps=int(cfg.n_action_steps),
             image_size=[int(n) for n in cfg.task.image_size], seed=int(cfg.seed))
 
@@ -358,7 +359,8 @@ class TrainDiffusionWorkspace(BaseWorkspace):
         manifest, path = asdict(self.manifest()), manifest_path(self.output_dir)
         if resumed and os.path.isfile(path):
             recorded = asdict(read_manifest(self.output_dir))
-            changed = [k for k, v in manifest.items() if recorded[k] != v]
+            changed = [k for k, v in manifest.items()
+                       if recorded[k] != v and not (k in ADDED_LATER and recorded[k] is None)]
             if changed:
                 raise ValueError(f"training.resume=true: this config gives other {changed} than {path} records; "
                                  "a resumed run keeps its data, split and normaliser (resume with its own overrides)")

@@ -18,6 +18,7 @@ SCHEMA_VERSION = 1
 ENCODER_LABELS = {"resnet18": "Res18", "resnet34": "Res34", "fpn_resnet34": "FPN"}
 DENOISER_LABELS = {"unet": "UNet", "transformer": "TF"}
 SPLIT_KEYS = ("path", "train", "val")
+ADDED_LATER = ("arrangers",)  # fields younger than schema version 1: None when an older run's manifest lacks them
 
 
 def architecture_label(encoder: str | None, denoiser: str | None) -> str:
@@ -37,7 +38,8 @@ class RunManifest:
 
     `encoder`/`denoiser`: the Hydra config group choices (conf/encoder/<name>.yaml). `splits`: per
     buffer, {"path", "train": episode ids, "val": episode ids}, after `filters` and `max_episodes`. `n_demos`: the
-    episodes of all splits, teleoperated by `operators`. `normalizer`: per key, its scale, offset and input min/max/mean/std.
+    episodes of all splits, teleoperated by `operators`, their scenes arranged by `arrangers` ("sim": the
+    simulation, by seed; None: a run older than the field). `normalizer`: per key, its scale, offset and input min/max/mean/std.
     """
 
     tasks: list
@@ -56,6 +58,7 @@ class RunManifest:
     n_action_steps: int
     image_size: list
     seed: int
+    arrangers: list | None = None
     schema_version: int = SCHEMA_VERSION
 
 
@@ -90,6 +93,8 @@ def _check(path: str, data: Any) -> None:
     if not isinstance(data, dict):
         raise ManifestError(f"manifest {path!r} holds a {type(data).__name__}, expected a JSON object")
     for field in fields(RunManifest):
+        if field.name not in data and field.name in ADDED_LATER:
+            continue
         if field.name not in data:
             raise ManifestError(f"manifest {path!r} lacks key {field.name!r}")
         value, accepted = data[field.name], _accepted(field.type)
@@ -116,4 +121,4 @@ def read_manifest(run_dir: str | os.PathLike) -> RunManifest:
     except (OSError, ValueError) as err:
         raise ManifestError(f"manifest {path!r} cannot be read as JSON: {err}") from err
     _check(path, data)
-    return RunManifest(**{f.name: data[f.name] for f in fields(RunManifest)})
+    return RunManifest(**{f.name: data[f.name] for f in fields(RunManifest) if f.name in data})

@@ -95,6 +95,7 @@ class EpisodeDataset(torch.utils.data.Dataset):
         self.episodes: list[tuple[str, int]] = []
         self.split_ids: list[list[int]] = []  # per buffer: its episodes in this split, short ones included
         self.operators: set[str] = set()  # who teleoperated this split's episodes
+        self.arrangers: set[str] = set()  # who arranged their scenes ("sim": the simulation, by seed)
         for source in sources:
             rb = source if isinstance(source, ReplayBuffer) else ReplayBuffer.open(source, mode="r")
             missing = [k for k in [*obs_keys, ACTION_KEY] if k not in rb]
@@ -106,6 +107,7 @@ class EpisodeDataset(torch.utils.data.Dataset):
             episodes = [chosen[j] for j in (train if split == "train" else val)]
             self.split_ids.append(episodes)
             self.operators.update(str(metas[e].get("operator", "unknown")) for e in episodes)
+            self.arrangers.update(str(metas[e].get("arranger", "unknown")) for e in episodes)
             needed = sorted(set(obs_keys) | {ACTION_KEY})
             if rb.is_in_memory:
                 data, local = rb, episodes

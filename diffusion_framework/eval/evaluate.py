@@ -36,10 +36,11 @@ def _plain(node: Any) -> Any:
 
 
 def run_description(manifest: RunManifest) -> dict[str, Any]:
-    """Task(s), architecture, demo count and teleoperators of a training run, from its manifest."""
+    """Task(s), architecture, demo count, teleoperators and scene arrangers of a training run, from its manifest."""
     return {"task": "+".join(manifest.tasks), "encoder": manifest.encoder, "denoiser": manifest.denoiser,
             "architecture": manifest.architecture, "n_demos": manifest.n_demos,
-            "operators": sorted(str(o) for o in manifest.operators)}
+            "operators": sorted(str(o) for o in manifest.operators),
+            "arrangers": None if manifest.arrangers is None else sorted(str(a) for a in manifest.arrangers)}
 
 
 def eval_task(task_cfg: DictConfig, case_seed: int | None) -> tuple[DictConfig, dict[str, Any] | None]:
@@ -73,25 +74,70 @@ def workers_of(cfg: DictConfig, ballot) -> int:
 
 
 def optional_protocol(heldout_trials: int, layouts: Mapping[str, Any] | None,
-                      operator_evaluators: list[str]) -> dict[str, Any]:
+                      operator_evaluators: list[str], operator_arranger: str | None) -> dict[str, Any]:
     """Protocol entries of the optional features, present only when used (older eval dirs still resume)."""
     extra: dict[str, Any] = {"heldout_trials": heldout_trials} if heldout_trials else {}
     if layouts:
         extra["case_seed"] = layouts["case_seed"]
     if operator_evaluators:
         extra["operator_evaluators"] = operator_evaluators
+    if operator_arranger:
+        extra["operator_arranger"] = operator_arranger
     return extra
 
 
+NOT_PEOPLE = ("sim", "unknown")  # operator/arranger names that are nobody: the simulation, metadata never given
+
+
+def data_roles(manifest: RunManifest) -> dict[str, list[str]]:
+    """Who collected the run's training data, by what they did (the paper's two operators per session:
+    one teleoperates, one arranges the scenes). A run older than the arrangers' record has none."""
+    return {"teleoperated the training demonstrations": manifest.operators,
+            "arranged the training scenes": manifest.arrangers or []}
+
+
+def collectors_among(people: list[str], manifest: RunManifest) -> dict[str, list[str]]:
+    """{role: those of `people` who did it} for the roles some of them had in collecting the training data."""
+    found = {role: sorted(set(people) & (set(map(str, names)) - set(NOT_PEOPLE)))
+             for role, names in data_roles(manifest).items()}
+    return {role: names for role, names in found.items() if names}
+
+
+def refuse_collectors(who: str, found: dict[str, list[str]], manifest: RunManifest, run_dir: str, remedy: str):
+    roles = "; ".join(f"{names} {role}" for role, names in found.items())
+    raise ValueError(f"{who} {roles} of {run_dir} (its manifest lists operators {manifest.operators}, arrangers "
+                     f"{manifest.arrangers}); the paper's protocol has people who did not collect a task's data "
+                     f"judge it and set its trials' initial conditions: {remedy}, or set "
+                     "allow_operator_evaluators=true to record it")
+
+
 def operator_evaluators(evaluators: list[str], manifest: RunManifest, allowed: bool, run_dir: str) -> list[str]:
-    """The evaluators who teleoperated the run's training demonstrations. The paper's protocol has
-    others judge: refused unless `allowed` (then recorded in the protocol and the report)."""
-    overlap = sorted(set(evaluators) & set(manifest.operators))
-    if overlap and not allowed:
-        raise ValueError(f"evaluators {overlap} teleoperated the training demonstrations of {run_dir} (its manifest "
-                         f"lists operators {manifest.operators}); the people who collected a task's data do not "
-                         "judge it: choose other evaluators, or set allow_operator_evaluators=true to record it")
-    return overlap
+    """The evaluators who collected the run's training data (teleoperated it or arranged its scenes): refused
+    unless `allowed` (then recorded in the protocol and the report)."""
+    found = collectors_among(evaluators, manifest)
+    if found and not allowed:
+        refuse_collectors("evaluators", found, manifest, run_dir, "choose other evaluators")
+    return sorted({name for names in found.values() for name in names})
+
+
+def trial_arranger(arranger: str | None, simulated: bool) -> str:
+    """Who sets the evaluation trials' initial conditions, recorded with each trial: `arranger=`, else the
+    simulation ("sim"); on hardware unset is recorded as "unknown", with a warning."""
+    if arranger:
+        return str(arranger)
+    if simulated:
+        return "sim"
+    log.warning("arranger is not set: each trial records 'unknown' as who arranged its scene; the paper's protocol "
+                "has a person who did not collect the training data set the initial conditions (arranger=<name>)")
+    return "unknown"
+
+
+def operator_arranger(arranger: str, manifest: RunManifest, allowed: bool, run_dir: str) -> str | None:
+    """The trials' arranger if they collected the run's training data: refused unless `allowed` (then recorded)."""
+    found = collectors_among([arranger], manifest)
+    if found and not allowed:
+        refuse_collectors("arranger", found, manifest, run_dir, "have someone else arrange the trials")
+    return arranger if found else None
 
 
 def evaluate_heldout(table: VPRTable, checkpoints: list[CheckpointInfo], cases: list[int], n_trials: int,
@@ -110,8 +156,8 @@ class PolicyTrialRunner:
 
     def __init__(self, env, load: Callable[[str], tuple[Any, Any]], rollout: RolloutConfig,
                  shape_meta: Mapping[str, Any], stop_key: str | None = None,
-                 ready: Callable[[TrialSpec], None] | None = None) -> None:
-        self.env, self.load, self.rollout = env, load, rollout
+                 ready: Callable[[TrialSpec], None] | None = None, arranger: str = "sim") -> None:
+        self.env, self.load, self.rollout, self.arranger = env, load, rollout, arranger
         self.shape_meta = shape_meta
         self.stop_key = stop_key
         self.ready = ready
@@ -132,8 +178,8 @@ class PolicyTrialRunner:
         policy = self.policy(spec.checkpoint)
         if self.ready is not None:
             self.ready(spec)
-        meta = {"operator": f"policy:{spec.key.checkpoint}", "trial": spec.key.trial, "attempt": spec.attempt,
-                "seed": spec.seed, "checkpoint_path": spec.checkpoint.path}
+        meta = {"operator": f"policy:{spec.key.checkpoint}", "arranger": self.arranger, "trial": spec.key.trial,
+                "attempt": spec.attempt, "seed": spec.seed, "checkpoint_path": spec.checkpoint.path}
         with StopKey(self.stop_key or "") as stop:
             return run_rollout(self.env, policy, self.shape_meta, spec.key.case, self.rollout, seed=spec.seed,
                                record_dir=spec.record_dir, episode_meta=meta,
@@ -154,9 +200,10 @@ def arrange_each_case(env) -> Callable[[TrialSpec], None]:
 
 
 def policy_runner(env, *, load: Callable[[str], tuple[Any, Any]], rollout: RolloutConfig,
-                  shape_meta: Mapping[str, Any], stop_key: str | None) -> PolicyTrialRunner:
+                  shape_meta: Mapping[str, Any], stop_key: str | None, arranger: str) -> PolicyTrialRunner:
     """The trial runner of an evaluation on `env` (in this process, or once in each worker process)."""
-    return PolicyTrialRunner(env, load, rollout, shape_meta, stop_key=stop_key, ready=arrange_each_case(env))
+    return PolicyTrialRunner(env, load, rollout, shape_meta, stop_key=stop_key, ready=arrange_each_case(env),
+                             arranger=arranger)
 
 
 @contextmanager
@@ -208,7 +255,11 @@ class EvalRealConfig:
     n_trials: int = 5               # per case (the paper: 5)
     evaluators: List[str] = field(  # the paper: four
         default_factory=lambda: ["evaluator_1", "evaluator_2", "evaluator_3", "evaluator_4"])
-    # evaluators who teleoperated the training data are refused unless true (then recorded)
+    # who sets the trials' initial conditions (recorded with each trial); null: "sim" in the simulation,
+    # "unknown" on hardware (warned)
+    arranger: Optional[str] = None
+    # evaluators or an arranger who collected the training data (teleoperated it, arranged its scenes) are
+    # refused unless true (then recorded)
     allow_operator_evaluators: bool = False
     seed: int = 0                   # trial seeds derive from (seed, checkpoint, case, trial)
     heldout_trials: int = 0         # per case: the chosen checkpoint again, on seeds no sweep trial used; 0: off
@@ -262,7 +313,10 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     run_dir = run_dir_of(checkpoints[0].path)
     manifest = read_manifest(run_dir)
     evaluators = [str(e) for e in cfg.evaluators]
-    judges_own_data = operator_evaluators(evaluators, manifest, bool(cfg.allow_operator_evaluators), run_dir)
+    allowed = bool(cfg.allow_operator_evaluators)
+    judges_own_data = operator_evaluators(evaluators, manifest, allowed, run_dir)
+    arranger = trial_arranger(cfg.arranger, simulated=cfg.env.get("_target_") == SimEnvConfig._target_)
+    arranges_own_data = operator_arranger(arranger, manifest, allowed, run_dir)
     train_cfg = read_policy_config(policy_file_path(checkpoints[0].path))
     task_cfg, layouts = eval_task(train_cfg.task, cfg.case_seed)
     pcfg = cfg.policy
@@ -283,10 +337,11 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
         protocol = {"seed": int(cfg.seed), "ballot": ballot_protocol(_plain(cfg.ballot)), "policy": _plain(pcfg),
                     "time_limit_s": rollout.time_limit_s, "latency_s": rollout.latency_s,
                     **optional_timing(rollout),
-                    "env": _plain(cfg.env), **optional_protocol(heldout_trials, layouts, judges_own_data)}
+                    "env": _plain(cfg.env),
+                    **optional_protocol(heldout_trials, layouts, judges_own_data, arranges_own_data)}
         make_runner = functools.partial(policy_runner, load=functools.partial(load_for_eval, pcfg=pcfg),
                                         rollout=rollout, shape_meta=_plain(train_cfg.task.shape_meta),
-                                        stop_key=cfg.stop_key)
+                                        stop_key=cfg.stop_key, arranger=arranger)
         log.info("evaluating %d checkpoints x %d cases x %d trials into %s%s", len(checkpoints), len(cases),
                  cfg.n_trials, eval_dir, f" with {workers} worker processes" if workers > 1 else "")
         with VoteStore(os.path.join(eval_dir, FILENAME), evaluators, protocol) as store, \
@@ -304,7 +359,7 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
                     n_trials=int(cfg.n_trials), cases=cases, time_limit_s=rollout.time_limit_s,
                     policy=f"{'EMA' if pcfg.use_ema else 'raw'} weights, {pcfg.scheduler} {pcfg.num_inference_steps} "
                            f"steps, {pcfg.precision}", heldout_trials=heldout_trials, layouts=layouts,
-                    operator_evaluators=judges_own_data)
+                    operator_evaluators=judges_own_data, operator_arranger=arranges_own_data)
     summary = write_report(eval_dir, table, checkpoints, info, heldout=heldout, trials=trials)
     share_evaluation(cfg.logging, eval_dir, run_dir, summary)
     best = summary["best"]

@@ -35,8 +35,9 @@ TRUE_SUCCESS = "true success (sim)"
 class EvalInfo:
     """What was evaluated and how: report.md's header and the top of summary.json. `layouts`: the
     case_seed the cases were drawn from and training's, when they differ (sim). `operator_evaluators`:
-    evaluators who also teleoperated the training demonstrations (allowed by allow_operator_evaluators).
-    `operators`: who teleoperated the training demonstrations (the Table I gather can split by them)."""
+    evaluators who also collected the training data, `operator_arranger`: the trials' arranger if they did
+    (both allowed by allow_operator_evaluators). `operators`: who teleoperated the training demonstrations
+    (the Table I gather can split by them); `arrangers`: who arranged their scenes (None: not recorded)."""
 
     run_dir: str
     task: str
@@ -53,7 +54,9 @@ class EvalInfo:
     heldout_trials: int = 0
     layouts: dict | None = None
     operator_evaluators: list[str] = field(default_factory=list)
+    operator_arranger: str | None = None
     operators: list[str] = field(default_factory=list)
+    arrangers: list[str] | None = None
 
 
 def small_sample_note(n_per_case: int | None) -> str:
@@ -179,8 +182,8 @@ def markdown_table(table: VPRTable, checkpoints: Sequence[CheckpointInfo]) -> st
     return "\n".join(lines)
 
 
-TRIAL_COLUMNS = ("checkpoint", "case", "trial", "end", "success", "duration_s", "policy_steps", *COUNT_KEYS,
-                 "inference_ms_mean", "inference_ms_max")
+TRIAL_COLUMNS = ("checkpoint", "case", "trial", "arranger", "end", "success", "duration_s", "policy_steps",
+                 *COUNT_KEYS, "inference_ms_mean", "inference_ms_max")
 
 
 def trial_rows(trials: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
@@ -287,6 +290,7 @@ def plot_vpr(path: str, table: VPRTable, checkpoints: Sequence[CheckpointInfo], 
 def _header(table: VPRTable, info: EvalInfo) -> list[str]:
     """report.md's list of what was evaluated and how."""
     by = f" teleoperated by {', '.join(info.operators)}" if info.operators else ""
+    by += f", scenes arranged by {', '.join(info.arrangers)}" if info.arrangers else ""
     lines = [f"- run: `{info.run_dir}` ({info.architecture}, trained on {info.n_demos} demos{by})",
              f"- evaluators ({len(info.evaluators)}): {', '.join(info.evaluators)}; ballot: {info.ballot}",
              "- rule: a trial is positive only if every evaluator votes positive; VPR = positive trials / trials"]
@@ -294,8 +298,11 @@ def _header(table: VPRTable, info: EvalInfo) -> list[str]:
         lines.append(f"- {TRUE_SUCCESS}: trials the task's success predicate judged successful / trials; "
                      "the VPR differs from it where the evaluators err")
     if info.operator_evaluators:
-        lines.append(f"- **evaluators who also teleoperated the training data** (allow_operator_evaluators=true): "
+        lines.append(f"- **evaluators who also collected the training data** (allow_operator_evaluators=true): "
                      f"{', '.join(info.operator_evaluators)}; the paper's protocol has others judge")
+    if info.operator_arranger:
+        lines.append(f"- **the trials' arranger also collected the training data** (allow_operator_evaluators=true): "
+                     f"{info.operator_arranger}; the paper's protocol has someone else set the initial conditions")
     if info.layouts:
         lines.append(f"- layouts: case_seed {info.layouts['case_seed']} "
                      f"(training used {info.layouts['training_case_seed']})")

@@ -127,7 +127,8 @@ def action_timestamps(obs_time: float, n_actions: int, control_period: float, la
 def run_rollout(env, policy, shape_meta: Mapping[str, Any], case: int, cfg: RolloutConfig, *,
                 seed: int, record_dir: str | None = None, episode_meta: Mapping[str, Any] | None = None,
                 should_stop: Callable[[], bool] | None = None) -> RolloutResult:
-    """Run one trial of ``policy`` on ``env`` from ``case``; record it into ``record_dir``."""
+    """Run one trial of ``policy`` on ``env`` from ``case``; record it into ``record_dir``. The summary
+    carries ``episode_meta``'s ``arranger`` (who set the trial's scene) where it names one."""
     if cfg.time_limit_s is None:
         raise ValueError("run_rollout: the RolloutConfig has no time limit (RolloutConfig.for_trials gives the task's)")
     generator = torch.Generator(device=policy.device).manual_seed(int(seed))
@@ -165,7 +166,9 @@ def run_rollout(env, policy, shape_meta: Mapping[str, Any], case: int, cfg: Roll
             recorder.add_step(obs_time, stamps, actions, submitted)
         env.run_until(cfg.next_observation(stamps, submitted.kept, env.clock.now(), dt))
     env.cancel_actions()
-    summary: dict[str, Any] = {"case": int(case), "seed": int(seed), "end": end, "policy_steps": len(inference_s),
+    arranged = {"arranger": str(episode_meta["arranger"])} if episode_meta and "arranger" in episode_meta else {}
+    summary: dict[str, Any] = {"case": int(case), **arranged, "seed": int(seed), "end": end,
+                               "policy_steps": len(inference_s),
                                "duration_s": float(env.clock.now() - t_start), **env.stats.counts.as_dict(),
                                "inference_ms_mean": 1e3 * float(np.mean(inference_s)) if inference_s else 0.0,
                                "inference_ms_max": 1e3 * float(np.max(inference_s)) if inference_s else 0.0}

@@ -104,7 +104,8 @@ class Runner:
         run_dir = os.path.join(self.root, "runs", name)
         self._stage("train", name, [
             "train.py", f"task={task.task}", *self._task_size(task.n_cases),
-            f"training.dataset_paths=[{','.join(b.path for b in buffers)}]", *self.scale.train, *overrides,
+            f"training.dataset_paths=[{','.join(b.path for b in buffers)}]",
+            *self.scale.train_overrides(list(dict.fromkeys(b.task for b in buffers))), *overrides,
             "training.resume=true", f"hydra.run.dir={run_dir}"])
         return run_dir
 

@@ -17,6 +17,7 @@ class Scale:
     demo_fraction: float = 1.0                   # of each task's paper.n_demos (ratios between tasks kept)
     collect: list[str] = field(default_factory=list)     # collect.py overrides
     train: list[str] = field(default_factory=list)       # train.py overrides of every training
+    task_train: dict[str, list[str]] = field(default_factory=dict)  # ... and of a task's (its budget)
     architecture: dict[str, list[str]] = field(default_factory=dict)  # ... and per Table I architecture
     finetune: list[str] = field(default_factory=list)    # train.py overrides of a fine-tune (its budget)
     evaluate: list[str] = field(default_factory=list)    # eval_real.py overrides
@@ -26,6 +27,10 @@ class Scale:
             raise ValueError(f"scale.demo_fraction={self.demo_fraction}: expected a fraction in (0, 1]")
         if self.max_cases is not None and self.max_cases < 1:
             raise ValueError(f"scale.max_cases={self.max_cases}: expected at least 1 (or null: all)")
+
+    def train_overrides(self, tasks: list[str]) -> list[str]:
+        """train.py overrides of a training on `tasks`: every training's, then each task's in order."""
+        return [*self.train, *(o for task in tasks for o in self.task_train.get(task, []))]
 
     def n_cases(self, task_cases: int) -> int:
         return min(task_cases, self.max_cases or task_cases)

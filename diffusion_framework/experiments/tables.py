@@ -7,7 +7,8 @@ NOT_RUN = "-"
 
 
 def vpr_cell(summary: Mapping | None) -> str:
-    """The best checkpoint's VPR with its trials, and the predicate's success beside it (sim)."""
+    """The best checkpoint's VPR with its trials, the predicate's success beside it (sim), and, where the
+    sweep ran held-out trials, the chosen checkpoint's true success on them (the figure its choice did not see)."""
     if summary is None:
         return NOT_RUN
     best = summary.get("best")
@@ -15,7 +16,10 @@ def vpr_cell(summary: Mapping | None) -> str:
         return NOT_RUN
     text = f"{best['vpr']:.2f} ({best['positives']}/{best['n']})"
     success = best.get("true_success")
-    return text + (f", true {success['positives']}/{success['n']}" if success else "")
+    text += f", true {success['positives']}/{success['n']}" if success else ""
+    heldout = (summary.get("best_heldout") or {}).get("true_success")
+    return text + (f"; held-out true {heldout['success']:.2f} ({heldout['positives']}/{heldout['n']})"
+                   if heldout else "")
 
 
 def markdown(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
@@ -26,6 +30,7 @@ def markdown(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
 
 def legend(scale_name: str) -> str:
     return (f"Each cell: the best checkpoint's VPR (four simulated evaluators, a trial counts when all four "
-            f"vote positive) with its positive trials of n, then the task predicate's success (\"true\"); "
+            f"vote positive) with its positive trials of n, then the task predicate's success (\"true\") and, "
+            f"where the sweep ran them, the chosen checkpoint's true success on held-out trials; "
             f"scale `{scale_name}`. With a few trials per cell the intervals are wide: read differences "
             f"smaller than about 0.3 as noise.")

@@ -102,3 +102,17 @@ def gather(expression: Expression, read: Callable[[str], np.ndarray]) -> np.ndar
             value = value[..., source.columns]
         parts.append(value)
     return parts[0] if len(parts) == 1 else np.concatenate(parts, axis=-1)
+
+
+def columns_expression(key: str, columns: Iterable[int]) -> str:
+    """The source expression of some columns of `key`, in the given order, each run of consecutive
+    columns one slice: (0, 1, 2) -> 'key[0:3]', (3, 0, 1) -> 'key[3:4]+key[0:2]'."""
+    runs: list[list[int]] = []
+    for column in columns:
+        if runs and column == runs[-1][1]:
+            runs[-1][1] += 1
+        else:
+            runs.append([column, column + 1])
+    if not runs:
+        raise ValueError(f"columns_expression({key!r}): no columns")
+    return "+".join(str(Source(key, slice(start, stop))) for start, stop in runs)

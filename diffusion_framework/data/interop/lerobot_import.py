@@ -15,20 +15,26 @@ from diffusion_framework.data.contract import ACTION_DIM, CAMERA_KEYS, POSE_DIM,
 from diffusion_framework.data.interop import keymap
 from diffusion_framework.data.interop.errors import InteropError
 from diffusion_framework.data.interop.importing import ImportReport, write_buffer
-from diffusion_framework.data.interop.lerobot import (ABSOLUTE_TIMESTAMP, ACTION, EPISODES_PATH, EXTRA_META, IMAGES,
-                                                      INFO_PATH, META_COLUMNS, STATE, fill_path, pyarrow_module)
+from diffusion_framework.data.interop.lerobot import (ABSOLUTE_TIMESTAMP, ACTION, EPISODES_PATH, EXTRA_META,
+                                                      GRIPPER_COLUMN_NAMES, IMAGES, INFO_PATH, META_COLUMNS,
+                                                      NAME_PREFIXES, POSE_COLUMN_NAMES, STATE, STATE_NAMES, STATS_PREFIX,
+                                                      feature_names, fill_path, named_columns, pyarrow_module)
 from diffusion_framework.data.interop.video import VideoReader
 from diffusion_framework.data.replay_buffer import is_image_key
 
 EPISODES_DIR = "meta/episodes"   # its chunk-*/file-*.parquet: one row per episode
-# Our key -> candidate source expressions: the layout our export writes (see `_lerobot_mapping` for
+# Our camera -> candidate source expressions: the layout our export writes (see `_lerobot_mapping` for
 # foreign camera names).
-LEROBOT_DEFAULTS: dict[str, list[str]] = {
-    "robot_eef_pose": [f"{STATE}[0:{POSE_DIM}]"],
-    "robot_gripper_pwm": [f"{STATE}[{PWM}:{PWM + 1}]"],
-    "action": [ACTION],
-    **{camera: [IMAGES + camera] for camera in CAMERA_KEYS},
+LEROBOT_DEFAULTS: dict[str, list[str]] = {camera: [IMAGES + camera] for camera in CAMERA_KEYS}
+# Our key -> the feature and the columns it takes, found by the feature's names (`named_columns`).
+NAMED_TARGETS: dict[str, tuple[str, tuple[tuple[str, ...], ...]]] = {
+    "robot_eef_pose": (STATE, POSE_COLUMN_NAMES),
+    "robot_gripper_pwm": (STATE, (GRIPPER_COLUMN_NAMES,)),
+    "action": (ACTION, (*POSE_COLUMN_NAMES, GRIPPER_COLUMN_NAMES)),
 }
+# The --map each named target would take if its feature were laid out as ours (the error's example).
+NAMED_EXAMPLES = {"robot_eef_pose": f"{STATE}[0:{POSE_DIM}]", "robot_gripper_pwm": f"{STATE}[{PWM}:{PWM + 1}]",
+                  "action": f"{ACTION}[0:{ACTION_DIM}]"}
 
 
 def _column(table: Any, key: str) -> np.ndarray:
@@ -93,7 +99,9 @@ def read_episodes_table(root: Path) -> list[dict[str, Any]]:
     if not files:
         expected = fill_path(root, EPISODES_PATH, "episodes", chunk_index=0, file_index=0)
         raise InteropError(f"{where}: no episode files; expected {expected}")
-    rows = pa.concat_tables([_read_parquet(f) for f in files], promote_options="default").to_pylist()
+    table = pa.concat_tables([_read_parquet(f) for f in files], promote_options="default")
+    table = table.select([c for c in table.column_names if not c.startswith(STATS_PREFIX)])
+    rows = table.to_pylist()   # without the episodes' statistics, which the import does not use
     for key in ("episode_index", "length", "data/chunk_index", "data/file_index"):
         if key not in rows[0]:
             raise InteropError(f"{files[0]}: no column {key!r}; expected LeRobot v3 episode columns "
@@ -108,18 +116,64 @@ def read_episodes_table(root: Path) -> list[dict[str, Any]]:
     return sorted(rows, key=lambda r: r["episode_index"])
 
 
+def _named(features: Mapping[str, Any], key: str, limit: int = 16) -> str:
+    """What `key`'s names are, for an error: 'observation.state is named [...]' (the first `limit`)."""
+    names = feature_names(features.get(key))
+    if names is not None:
+        shown = ", ".join(map(repr, names[:limit])) + ("" if len(names) <= limit else f", ... ({len(names)} names)")
+        return f"{key} is named [{shown}]"
+    if not isinstance(features.get(key), dict):
+        return f"{key} is not a feature"
+    raw, shape = features[key].get("names"), features[key].get("shape")
+    if raw is None:
+        return f"{key} has no names and shape {shape!r}"
+    return f"{key} has names {repr(raw)[:200]}, not one per column of its shape {shape!r}"
+
+
+def _names_or_ours(features: Mapping[str, Any], key: str, report: ImportReport) -> list[str] | None:
+    """`key`'s column names; a feature without any, of our width, is taken as laid out as ours
+    (STATE_NAMES, reported); None where its names are not one per column."""
+    feature = features.get(key)
+    names = feature_names(feature)
+    if names is None and isinstance(feature, dict) and feature.get("names") is None \
+            and feature.get("shape") == [len(STATE_NAMES)]:
+        report.note(f"{key} has no names: read as ours, {' '.join(STATE_NAMES)} (--map {key} otherwise)")
+        return STATE_NAMES
+    return names
+
+
+def _named_defaults(features: Mapping[str, Any], overrides: Mapping[str, keymap.Expression | None],
+                    where: str, report: ImportReport) -> dict[str, list[str]]:
+    """Our state / action keys (those without a --map) from the columns their features' names say
+    are ours; refused, in one line naming the names found and the --map to give instead, where the
+    names do not say it (joint angles, Euler angles, deltas; no names for other than 7 columns)."""
+    defaults, unsaid = {}, []
+    for target, (feature, wanted) in NAMED_TARGETS.items():
+        if target in overrides:
+            continue
+        names = _names_or_ours(features, feature, report)
+        columns = named_columns(names, wanted) if names is not None else None
+        if columns is None:
+            unsaid.append(target)
+        else:
+            defaults[target] = [keymap.columns_expression(feature, columns)]
+    if unsaid:
+        found = "; ".join(_named(features, f) for f in dict.fromkeys(NAMED_TARGETS[t][0] for t in unsaid))
+        pose = " ".join("|".join(n) for n in POSE_COLUMN_NAMES)
+        example = " ".join(f"--map {t}={NAMED_EXAMPLES[t]}" for t in unsaid)
+        raise InteropError(f"{where}/{INFO_PATH}: {found}; these names do not say which columns are our "
+                           f"{', '.join(unsaid)} (pose {pose} and gripper {'|'.join(GRIPPER_COLUMN_NAMES)}, "
+                           f"optionally prefixed {'/'.join(NAME_PREFIXES)}); say which with --map, e.g. {example}")
+    return defaults
+
+
 def _lerobot_mapping(info: dict[str, Any], overrides: Mapping[str, keymap.Expression | None], where: str,
                      report: ImportReport) -> dict[str, keymap.Expression]:
     features = info["features"]
-    defaults = dict(LEROBOT_DEFAULTS)
+    defaults = {**_named_defaults(features, overrides, where, report), **LEROBOT_DEFAULTS}
     videos = sorted(k for k, f in features.items() if f.get("dtype") == "video")
     if videos and not any(IMAGES + c in videos for c in CAMERA_KEYS):  # a foreign dataset: cameras in name order
         defaults.update({f"camera_{i}": [key] for i, key in enumerate(videos)})
-    state_shape = features.get(STATE, {}).get("shape")
-    if state_shape != [ACTION_DIM] and not {"robot_eef_pose", "robot_gripper_pwm"} <= set(overrides):
-        raise InteropError(f"{where}: {STATE} has shape {state_shape}; the default mapping expects 7 columns "
-                           "(x y z, rotation vector, gripper); map yours, e.g. --map robot_eef_pose=observation.state[0:6] "
-                           "--map robot_gripper_pwm=observation.state[6:7]")
     mapping = keymap.resolve(defaults, overrides, features, where)
     images = [k for k, f in features.items() if f.get("dtype") == "image"]
     bad = [f"{t} <- {e[0]}" for t, e in mapping.items() if is_image_key(t) and (len(e) > 1 or e[0].key not in videos)]

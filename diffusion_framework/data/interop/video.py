@@ -1,20 +1,22 @@
-"""LeRobot's video files: written with the evaluation's Mp4Writer in LeRobot's settings, decoded in order."""
+"""Video files of other formats: LeRobot's pixel formats and decoding in order; Diffusion Policy's camera
+recordings, decoded into one frame per replay-buffer step. (LeRobot's writer: lerobot_export.LeRobotVideo.)"""
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
 from pathlib import Path
 
 import av
 import numpy as np
 
 from diffusion_framework.data.interop.errors import InteropError
-from diffusion_framework.common.mp4 import Mp4Writer
 
-VIDEO_CODEC = "libx264"       # H.264: decodable everywhere (LeRobot's own readers, browsers)
-VIDEO_CODEC_NAME = "h264"     # as info.json's video.codec names it
-# yuv444p keeps full colour resolution (mean error ~1 uint8 level at crf 10 on colourful 32x32 frames,
-# ~5 with yuv420p); yuv420p is what browsers play (LeRobot's online visualiser) and needs even sizes.
-PIX_FMTS = ("yuv444p", "yuv420p")
-DEFAULT_CRF = 10              # x264 constant quality: 0 best, 23 x264's default, 51 worst
+# The pixel formats an export may ask for: yuv420p is what browsers (LeRobot's dataset viewer) and hardware
+# decoders play, and needs even sizes; yuv444p keeps full colour resolution (H.264 only).
+PIX_FMTS = ("yuv420p", "yuv444p")
+# A frame at time t belongs to step floor(t * rate + STEP_EPS): a frame exactly at a step's time (up to
+# rounding) is that step's, as in Diffusion Policy's get_accumulate_timestamp_idxs.
+STEP_EPS = 1e-5
 
 
 def check_frame_size(pix_fmt: str, height: int, width: int, what: str) -> None:
@@ -25,11 +27,42 @@ def check_frame_size(pix_fmt: str, height: int, width: int, what: str) -> None:
         raise InteropError(f"{what}: frames are {height}x{width}; yuv420p video needs even height and width (use yuv444p)")
 
 
-def video_writer(path: Path, fps: float, crf: int = DEFAULT_CRF, pix_fmt: str = PIX_FMTS[0]) -> Mp4Writer:
-    """The mp4 writer of a LeRobot video file: H.264 only, a key frame every 2 frames (fast seeking, as
-    LeRobot writes them); frames are appended episode after episode."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    return Mp4Writer(str(path), fps, crf=crf, pix_fmt=pix_fmt, keyframe_every=2, h264_only=True)
+def open_video(path: Path) -> av.container.InputContainer:
+    """The container of the video file `path`; a file PyAV cannot open is refused, naming it."""
+    try:
+        return av.open(str(path))
+    except av.error.FFmpegError as exc:
+        raise InteropError(f"{path}: not a readable video ({exc})") from exc
+
+
+def frames_at_steps(path: Path, n_steps: int, rate: float,
+                    transform: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+    """One frame per step of an episode recorded at `rate` steps per second, as Diffusion Policy's
+    read_video aligns them: step k gets the first frame at or after k / rate seconds into the video (a
+    step without a frame of its own, one dropped, gets the next frame), passed through `transform`
+    (RGB (H, W, 3) uint8 -> the stored frame). A video that ends before the last step is refused."""
+    out, step, seen, seconds = None, 0, 0, 0.0
+    with open_video(path) as container:
+        try:
+            for frame in container.decode(video=0):
+                seen, seconds = seen + 1, frame.time
+                if seconds is None:
+                    raise InteropError(f"{path}: frame {seen - 1} has no time stamp; expected a video with frame times")
+                last = min(math.floor(seconds * rate + STEP_EPS), n_steps - 1)
+                if last < step:   # before the step's time, or a second frame within a step
+                    continue
+                image = transform(frame.to_ndarray(format="rgb24"))
+                if out is None:
+                    out = np.empty((n_steps, *image.shape), image.dtype)
+                out[step:last + 1] = image
+                step = last + 1
+                if step == n_steps:
+                    return out
+        except av.error.FFmpegError as exc:
+            raise InteropError(f"{path}: cannot decode frame {seen} ({exc})") from exc
+    raise InteropError(f"{path}: its {seen} frames, up to {seconds:.3f} s, cover {step} of the episode's {n_steps} "
+                       f"steps; expected a frame at or after each step's time, up to {(n_steps - 1) / rate:.3f} s "
+                       f"({rate:g} steps per second)")
 
 
 class VideoReader:
@@ -42,10 +75,7 @@ class VideoReader:
         self._open()
 
     def _open(self) -> None:
-        try:
-            self._container = av.open(str(self.path))
-        except av.error.FFmpegError as exc:
-            raise InteropError(f"{self.path}: not a readable video ({exc})") from exc
+        self._container = open_video(self.path)
         self._frames = self._container.decode(video=0)
         self._next = 0
 

@@ -2,18 +2,23 @@
 
 Buttons (configurable; also printed by `QuestTeleop.help()`):
   move the controller   the arm follows it 1:1 (teleop.translation_scale), rotations composed
-  B held                clutch: the arm holds while you reposition the controller
+  B held                clutch: the arm holds while you reposition the controller (or look around);
+                        released, it follows from there: no jump
   trigger               gripper (pressed in: closed)
   A                     start recording; pressed again: save
   joystick click        discard the episode
+  keep the headset still: the controller is read relative to it, so turning your head 10 degrees
+  moves the arm's target ~9 cm (hand 0.5 m away). Best: the headset on a fixed stand (its proximity
+  sensor covered so it stays awake), facing as when calibrated; else hold B while you move your head.
 
     python -m diffusion_framework.env.teleop.quest capture OUT.txt [--serial S] [--address IP:PORT]
     python -m diffusion_framework.env.teleop.quest calibrate RIG [--source adb|FILE]
+    python -m diffusion_framework.env.teleop.quest install teleop-debug.apk [--serial S] [--address IP:PORT]
 
 `capture` records the live stream (Ctrl-C ends it) for `teleop.source=OUT.txt`; `calibrate` asks you
 to hold the controller still, push it along the robot's +x and press A, and writes the headset-to-base
 rotation to conf/teleop/quest_calibration/RIG.yaml (`teleop/quest_calibration=RIG` loads it; `default`
-is loaded when it exists).
+is loaded when it exists); `install` puts the oculus_reader APK on the headset (`pm install -r -t`).
 """
 from __future__ import annotations
 
@@ -29,12 +34,15 @@ import numpy as np
 from diffusion_framework.common.rotation import matrix_to_rotvec
 from diffusion_framework.env.robots.base import GripperPWM, RobotState
 from diffusion_framework.env.teleop.base import ClutchedPoseMapper, Teleop, TeleopCommand, TeleopEvent
-from diffusion_framework.env.teleop.quest_stream import (QuestReader, QuestSample, adb_lines, open_adb, open_replay,
-                                                         parse_samples, replay_lines)
+from diffusion_framework.env.teleop.quest_stream import (QuestReader, QuestSample, adb_lines, install_apk, open_adb,
+                                                         open_replay, parse_samples, replay_lines)
 
 log = logging.getLogger(__name__)
 HANDS = {"right": ("r", "rightTrig"), "left": ("l", "leftTrig")}
 HEADSET_UP = np.array([0.0, 1.0, 0.0])  # the Quest's tracking frame: y up (x right, z towards the operator)
+CALIBRATE_PROMPT = ("Put the headset where it stays while you teleoperate (on its stand, or on your head kept "
+                    "still: the controller is read relative to it). Hold the controller still, then push it "
+                    "10-20 cm along the robot's +x and press A")
 
 
 def rotation_config(matrix, key: str) -> np.ndarray:
@@ -197,22 +205,27 @@ def _lines(args, stop: threading.Event):
 
 
 def main(argv: list[str] | None = None) -> None:
-    """`capture OUT.txt`: the live stream to a file until Ctrl-C; `calibrate RIG`: see the module doc."""
+    """`capture OUT.txt`: the live stream to a file until Ctrl-C; `calibrate RIG`, `install APK`: see the
+    module doc."""
     from diffusion_framework.configs import CONF_DIR  # noqa: PLC0415 - configs imports this module
     parser = argparse.ArgumentParser(prog="python -m diffusion_framework.env.teleop.quest")
-    parser.add_argument("command", choices=["capture", "calibrate"])
-    parser.add_argument("target", help="capture: the output file; calibrate: the rig's name")
+    parser.add_argument("command", choices=["capture", "calibrate", "install"])
+    parser.add_argument("target", help="capture: the output file; calibrate: the rig's name; install: the APK")
     parser.add_argument("--source", default="adb", help="calibrate: adb or a capture file")
     parser.add_argument("--serial", default=None)
     parser.add_argument("--address", default=None, help="ip:port of the Quest over Wi-Fi")
     parser.add_argument("--conf-dir", default=None, help="default: the repository's conf/")
     args = parser.parse_args(argv)
+    if args.command == "install":
+        install_apk(args.target, args.serial, args.address)
+        print(f"{args.target} installed on the Quest")  # noqa: T201
+        return
     stop = threading.Event()
     if args.command == "capture":
         args.source = "adb"
         _capture(_lines(args, stop), args.target)
         return
-    print("Hold the controller still, then push it 10-20 cm along the robot's +x and press A")  # noqa: T201
+    print(CALIBRATE_PROMPT)  # noqa: T201
     rotation = calibrate_headset(parse_samples(_lines(args, stop)))
     stop.set()
     print(f"headset_to_base written to {write_calibration(rotation, args.target, args.conf_dir or CONF_DIR)}")  # noqa: T201

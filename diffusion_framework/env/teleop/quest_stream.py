@@ -5,15 +5,20 @@ Its APK logs one line per frame under the logcat tag `wE9ryARX`: the controllers
 
     r:<16 numbers>|l:<16 numbers>&R,A,RTr,RJ,rightJS 0.1 -0.2,rightTrig 0.8,rightGrip 0.0,L,...
 
-A transform is `r:` or `l:` (a hand missing from a frame is not tracked); the buttons are the
-hand markers `R`/`L`, the pressed flags (A B RThU RJ RG RTr, X Y LThU LJ LG LTr) and the analog
-values (`name v [v]`). We read `adb logcat -v epoch`, so each line starts with its unix time:
+A transform is `r:` or `l:` (a hand missing from a frame is not tracked), the controller's pose
+relative to the headset (the app logs `headPose.Inverted() * handPose`, so turning the head moves
+it); the buttons are the hand markers `R`/`L`, the pressed flags (A B RThU RJ RG RTr, X Y LThU LJ LG
+LTr) and the analog values (`name v [v]`). The live stream is `adb logcat -v epoch`, each line
+starting with its unix time; a capture may also be plain `adb logcat > take.txt`, the default
+threadtime format, each line starting with its month-day and time of day:
 
     1700000000.123  1234  1250 I wE9ryARX: r:1 0 0 0 ...&R,rightTrig 0.0,...
+    11-14 22:13:20.123  1234  1250 I wE9ryARX: r:1 0 0 0 ...&R,rightTrig 0.0,...
 
-A capture (`python -m diffusion_framework.env.teleop.quest capture OUT.txt`) is that stream as
-received; a replay delivers its lines at their recorded times. `QuestReader` reads either on a
-background thread, keeping the newest sample and the buttons pressed since the last `take()`.
+Lines of other tags are ignored, as upstream's reader does. A capture (`python -m
+diffusion_framework.env.teleop.quest capture OUT.txt`) is that stream as received; a replay delivers
+its lines at their recorded times. `QuestReader` reads either on a background thread, keeping the
+newest sample and the buttons pressed since the last `take()`.
 """
 from __future__ import annotations
 
@@ -31,10 +36,21 @@ from diffusion_framework.common.optional import require
 TAG = "wE9ryARX"
 APK_PACKAGE = "com.rail.oculus.teleop"
 APK_ACTIVITY = f"{APK_PACKAGE}/{APK_PACKAGE}.MainActivity"
+APK_SOURCE = "oculus_reader/APK/teleop-debug.apk in github.com/rail-berkeley/oculus_reader (Git LFS)"
+INSTALL_FLAGS = ["-r", "-t"]  # replace an older copy; -t: the debug APK may be test-only (upstream: test=True)
+APK_HINT = (f"install the oculus_reader APK ({APK_SOURCE}): python -m diffusion_framework.env.teleop.quest "
+            "install teleop-debug.apk, or adb install -r -t teleop-debug.apk")
 LOGCAT_COMMAND = f"logcat -v epoch {TAG}:I *:S"
-LINE = re.compile(r"^\s*(\d+(?:\.\d+)?)\s+\d+\s+\d+\s+[VDIWEFA]\s+" + TAG + r"\s*: (.*)$")
-APK_HINT = ("install the oculus_reader APK: adb install teleop-debug.apk "
-            "(oculus_reader/APK/ in github.com/rail-berkeley/oculus_reader)")
+CAPTURE_COMMAND = (f"`python -m diffusion_framework.env.teleop.quest capture take.txt` or "
+                   f"`adb logcat -v epoch -s {TAG} > take.txt`")
+_ENTRY = r"\s+\d+\s+\d+\s+[VDIWEFA]\s+(?P<tag>.*?)\s*: (?P<message>.*)$"  # PID TID LEVEL TAG: message
+FORMATS = {  # logcat's line formats we read: the stamp's pattern, an example for messages
+    "epoch": (re.compile(r"^\s*(?P<epoch>\d+(?:\.\d+)?)" + _ENTRY),
+              f"`logcat -v epoch`: 1700000000.123  1234  1250 I {TAG}: r:...&..."),
+    "threadtime": (re.compile(r"^\d\d-\d\d\s+(?P<h>\d\d):(?P<m>\d\d):(?P<s>\d\d(?:\.\d+)?)" + _ENTRY),
+                   f"the default threadtime: 11-14 22:13:20.123  1234  1250 I {TAG}: r:...&..."),
+}
+DAY = 86400.0
 
 
 class MalformedLine(ValueError):
@@ -43,10 +59,46 @@ class MalformedLine(ValueError):
 
 @dataclass(frozen=True)
 class QuestSample:
-    time: float  # unix time the headset logged it
-    poses: dict[str, np.ndarray]  # "r"/"l" -> (4, 4) controller transform, headset frame
+    time: float  # when the headset logged it (s): unix time, or (threadtime) time of day counted on past midnight
+    poses: dict[str, np.ndarray]  # "r"/"l" -> (4, 4) controller transform, relative to the headset
     pressed: frozenset[str]  # button flags held in this frame
     analog: dict[str, tuple[float, ...]]  # "rightTrig" -> (v,), "rightJS" -> (x, y), ...
+
+
+@dataclass(frozen=True)
+class LogcatLine:
+    format: str  # a key of FORMATS
+    stamp: float  # epoch: unix time; threadtime: seconds since midnight (the month-day is not used)
+    tag: str
+    message: str
+
+
+def logcat_line(line: str) -> LogcatLine | None:
+    """A logcat line in one of FORMATS, split; None for anything else."""
+    text = line.rstrip("\r\n")
+    for name, (pattern, _) in FORMATS.items():
+        match = pattern.match(text)
+        if match:
+            g = match.groupdict()
+            stamp = float(g["epoch"]) if name == "epoch" else int(g["h"]) * 3600 + int(g["m"]) * 60 + float(g["s"])
+            return LogcatLine(name, stamp, g["tag"], g["message"])
+    return None
+
+
+class LogClock:
+    """The times of a stream's logcat lines, in order. Epoch stamps are unix time; threadtime stamps are
+    a time of day, so each is placed on the day that puts it within 12 h of the line before: past
+    midnight (and so across a month's or a year's end) time goes on."""
+
+    def __init__(self):
+        self.last: float | None = None
+
+    def time(self, line: LogcatLine) -> float:
+        t = line.stamp
+        if line.format == "threadtime" and self.last is not None:
+            t += DAY * round((self.last - t) / DAY)
+        self.last = t
+        return t
 
 
 def _numbers(text: str, count: int | None = None) -> tuple[float, ...]:
@@ -80,21 +132,32 @@ def parse_message(t: float, message: str) -> QuestSample:
     return QuestSample(t, poses, frozenset(pressed - {"R", "L"}), analog)
 
 
-def parse_line(line: str) -> QuestSample | None:
-    """A `logcat -v epoch` line -> QuestSample; None for other apps' lines; raises MalformedLine."""
+def app_line(line: str) -> LogcatLine | None:
+    """The app's logcat line, split; None for other tags' lines (as upstream's reader, which keeps the
+    lines naming the tag); raises MalformedLine for a line naming the tag in no format of FORMATS."""
     if TAG not in line:
         return None
-    match = LINE.match(line.rstrip("\r\n"))
-    if not match:
-        raise MalformedLine(f"not a `logcat -v epoch` line: {line[:60]!r}")
-    return parse_message(float(match.group(1)), match.group(2))
+    entry = logcat_line(line)
+    if entry is None:
+        raise MalformedLine(f"not a logcat line in a format we read: {line[:60]!r}")
+    return entry if entry.tag == TAG else None
+
+
+def parse_line(line: str, clock: LogClock | None = None) -> QuestSample | None:
+    """A logcat line -> QuestSample, timed by `clock` (one for all of a stream's lines); None for other
+    tags' lines; raises MalformedLine."""
+    entry = app_line(line)
+    if entry is None:
+        return None
+    return parse_message((clock or LogClock()).time(entry), entry.message)
 
 
 def parse_samples(lines, skipped=lambda: None) -> Iterator[QuestSample]:
     """The samples among `lines`; other apps' lines are ignored, `skipped()` is called for a malformed one."""
+    clock = LogClock()
     for line in lines:
         try:
-            sample = parse_line(line)
+            sample = parse_line(line, clock)
         except MalformedLine:
             skipped()
             continue
@@ -103,13 +166,16 @@ def parse_samples(lines, skipped=lambda: None) -> Iterator[QuestSample]:
 
 
 def replay_lines(path: str, stop: threading.Event) -> Iterator[str]:
-    """The lines of a capture, each delivered at its recorded time after the first (wall clock)."""
+    """The lines of a capture, each of the app's delivered at its recorded time after the first (wall clock)."""
+    clock, t0, wall0 = LogClock(), None, None
     with open(path, errors="replace") as f:
-        t0 = wall0 = None
         for line in f:
-            match = LINE.match(line)
-            if match:
-                t = float(match.group(1))
+            try:
+                entry = app_line(line)
+            except MalformedLine:  # the parser skips it
+                entry = None
+            if entry is not None:
+                t = clock.time(entry)
                 if t0 is None:
                     t0, wall0 = t, time.monotonic()
                 if stop.wait(max(0.0, wall0 + (t - t0) - time.monotonic())):
@@ -118,14 +184,54 @@ def replay_lines(path: str, stop: threading.Event) -> Iterator[str]:
 
 
 def open_replay(path: str) -> str:
-    """Check a capture file exists before its replay starts."""
+    """A capture's path, once it reads as one (`check_capture`); RuntimeError naming what is wrong."""
     try:
-        with open(path):
-            return path
+        with open(path, errors="replace") as f:
+            check_capture(path, f)
     except OSError as e:
         raise RuntimeError(f"teleop=quest: cannot read the replay file {path!r} ({e.strerror}); "
-                           "teleop.source is `adb` or a capture made with `python -m "
-                           "diffusion_framework.env.teleop.quest capture OUT.txt`") from None
+                           f"teleop.source is `adb` or a capture made with {CAPTURE_COMMAND}") from None
+    return path
+
+
+def check_capture(path: str, lines) -> None:
+    """The app's lines of a capture all in one format of FORMATS, and one of them a frame that parses
+    (others are skipped when replayed); else RuntimeError naming the file, the line and what was expected."""
+    first = None  # (number, format) of the app's first line
+    parsed, problem = False, None  # whether a frame parsed; why the first one did not
+    for number, line in enumerate(lines, 1):
+        try:
+            entry = app_line(line)
+        except MalformedLine:
+            raise _refused(path, f"line {number} is not a logcat line in a format we read: {line[:80]!r}") from None
+        if entry is None:
+            continue
+        if first is None:
+            first = (number, entry.format)
+        elif entry.format != first[1]:
+            raise _refused(path, f"line {number} is {entry.format} but line {first[0]} is {first[1]}; "
+                                 "one format a file")
+        if not parsed:
+            error = _frame_problem(number, entry)
+            parsed, problem = error is None, problem or error
+    if first is None:
+        raise _refused(path, f"it has no line of the oculus_reader app (tag {TAG}); was the app running?")
+    if not parsed:
+        raise _refused(path, f"none of its frames parses (the first, {problem})")
+
+
+def _frame_problem(number: int, entry: LogcatLine) -> str | None:
+    try:
+        parse_message(0.0, entry.message)
+    except MalformedLine as e:
+        return f"line {number}: {e}"
+    return None
+
+
+def _refused(path: str, what: str) -> RuntimeError:
+    formats = " or ".join(example for _, example in FORMATS.values())
+    return RuntimeError(f"teleop=quest: the capture {path!r} cannot be replayed: {what}. Expected the app's "
+                        f"logcat lines as {formats}; capture with {CAPTURE_COMMAND}")
 
 
 def _adb_device(adbutils, serial: str | None, address: str | None):
@@ -155,7 +261,7 @@ def open_adb(serial: str | None, address: str | None):
     adbutils = require("adbutils", "quest", "teleop=quest source=adb")
     try:
         device = _adb_device(adbutils, serial, address)
-        if APK_PACKAGE not in device.shell(f"pm list packages {APK_PACKAGE}"):
+        if not _has_app(device):
             raise RuntimeError(f"teleop=quest: the oculus_reader app is not on the Quest; {APK_HINT}")
         device.shell(f"am start -n {APK_ACTIVITY}")
         device.shell("logcat -c")  # from now on: no old frames
@@ -164,6 +270,41 @@ def open_adb(serial: str | None, address: str | None):
         raise RuntimeError(f"teleop=quest: adb failed ({e}); check `adb devices`") from None
     conn.conn.settimeout(0.1)
     return conn
+
+
+def _has_app(device) -> bool:
+    return APK_PACKAGE in device.shell(f"pm list packages {APK_PACKAGE}")
+
+
+def install_apk(path: str, serial: str | None, address: str | None) -> None:
+    """Install the oculus_reader APK file `path` on the Quest (`serial`, the only device, or `address`)
+    as upstream does (`pm install -r -t`: a debug build may be test-only); RuntimeError saying why not."""
+    adbutils = require("adbutils", "quest", "installing the Quest's app")
+    check_apk(path)
+    try:
+        device = _adb_device(adbutils, serial, address)
+        device.install(path, nolaunch=True, silent=True, flags=INSTALL_FLAGS)
+        installed = _has_app(device)
+    except adbutils.AdbError as e:
+        raise RuntimeError(f"teleop=quest: installing {path} on the Quest failed ({e}); check `adb devices`, "
+                           f"or try adb install {' '.join(INSTALL_FLAGS)} {path}") from None
+    if not installed:
+        raise RuntimeError(f"teleop=quest: {path} installed, but {APK_PACKAGE} is not on the Quest: is it "
+                           f"the oculus_reader APK ({APK_SOURCE})?")
+
+
+def check_apk(path: str) -> None:
+    """An APK is a zip file; a clone without Git LFS has a small text pointer in its place."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(64)
+    except OSError as e:
+        raise RuntimeError(f"teleop=quest: cannot read the APK {path!r} ({e.strerror}); take {APK_SOURCE}") from None
+    if head.startswith(b"version https://git-lfs"):
+        raise RuntimeError(f"teleop=quest: {path!r} is a Git LFS pointer, not the APK; `git lfs install && "
+                           "git lfs pull` in the oculus_reader clone")
+    if not head.startswith(b"PK"):
+        raise RuntimeError(f"teleop=quest: {path!r} is not an APK (a zip file); take {APK_SOURCE}")
 
 
 def adb_lines(conn, stop: threading.Event) -> Iterator[str]:
