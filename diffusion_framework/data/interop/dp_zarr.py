@@ -28,7 +28,8 @@ from diffusion_framework.common.optional import optional
 from diffusion_framework.data.contract import CAMERA_KEYS, POSE_DIM
 from diffusion_framework.data.interop import keymap
 from diffusion_framework.data.interop.errors import InteropError
-from diffusion_framework.data.interop.importing import DEFAULT_FPS, ImportReport, fps_from_timestamps, write_buffer
+from diffusion_framework.data.interop.importing import (DEFAULT_FPS, ImportReport, fps_from_timestamps, stays_inside,
+                                                        write_buffer)
 from diffusion_framework.data.interop.video import frames_at_steps
 from diffusion_framework.data.interop.staging import staged_output
 from diffusion_framework.data.replay_buffer import ReplayBuffer, is_image_key
@@ -215,14 +216,6 @@ def dp_dataset(src: Path) -> tuple[Path, Path | None]:
     return src, None
 
 
-def _inside(path: Path, folder: Path) -> bool:
-    """Whether `path` stays inside `folder`, also through symlinks."""
-    try:
-        return path.resolve().is_relative_to(folder.resolve())
-    except (OSError, RuntimeError, ValueError):  # a symlink loop, a NUL byte
-        return False
-
-
 @dataclass(frozen=True)
 class DpVideos:
     """The camera videos of a Diffusion Policy real-robot dataset: `videos/<episode>/<camera index>.mp4`
@@ -248,7 +241,7 @@ class DpVideos:
                 if not path.is_file():
                     raise InteropError(f"{path}: missing; expected camera {self.cameras[key]}'s video of episode "
                                        f"{episode} ({layout})")
-                if not _inside(path, self.dataset):
+                if not stays_inside(path, self.dataset):
                     raise InteropError(f"{path}: leads outside the dataset; expected a file inside {self.dataset}")
 
     def _transform(self, rgb: np.ndarray) -> np.ndarray:

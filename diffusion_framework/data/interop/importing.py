@@ -6,6 +6,7 @@ import os
 from collections import Counter
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -41,6 +42,14 @@ def parse_meta_args(entries: Iterable[str]) -> dict[str, Any]:
         except ValueError:
             raise InteropError(f"--meta {key}={text!r}: expected {kind.__name__}") from None
     return out
+
+
+def stays_inside(path: Path, folder: Path) -> bool:
+    """Whether `path`, a path a dataset's file leads to, stays inside the dataset's `folder`, also through symlinks."""
+    try:
+        return path.resolve().is_relative_to(folder.resolve())
+    except (OSError, RuntimeError, ValueError):  # a symlink loop, a NUL byte
+        return False
 
 
 def fps_from_timestamps(timestamp: np.ndarray) -> float | None:

@@ -32,6 +32,7 @@ from typing import Any
 
 from diffusion_framework.common.optional import require
 from diffusion_framework.data.interop.errors import InteropError
+from diffusion_framework.data.interop.importing import stays_inside
 
 CODEBASE_VERSION = "v3.0"
 CHUNKS_SIZE = 1000
@@ -132,10 +133,6 @@ def fill_path(root: Path, template: Any, where: str, **values: int | str) -> Pat
                            f"{{name:0Nd}} (N <= 9) fields of {sorted(values)}")
     relative = _FIELD.sub(lambda m: _field(m, values, where), template)
     path = root / relative
-    try:
-        inside = path.resolve().is_relative_to(root.resolve())
-    except (OSError, RuntimeError, ValueError):  # a symlink loop, a NUL byte
-        inside = False
-    if not inside:
+    if not stays_inside(path, root):
         raise InteropError(f"{where} {template!r} gives {relative!r}, outside the dataset; expected a path inside {root}")
     return path
