@@ -5,19 +5,29 @@
     python bench/inference.py --profile                          # milliseconds per part of one call
     python bench/inference.py --precision fp32,bf16              # weights in bfloat16 (CPUs with AMX) beside fp32
     python bench/inference.py --compile off,on                   # torch.compile'd (policy.compile=true) beside eager
+    python bench/inference.py --compile-cache --sampler ddim-10  # the compiled first call cold (an empty compile
+                                                                 # cache) and warm (a second process, same cache)
+    python bench/inference.py --demo                             # the README demo's policy (experiment=cpu_demo)
 
 DDPM-100, DDIM-16, DDIM-10, DPM-Solver++-5 and UniPC-5 for each Table I architecture (two 96x96
 cameras, 84x84 centre crop, horizon 16, paper-size configs). The encoder and the denoiser's
 observation part ("condition") run once per call; only the denoiser step and the sampler step loop.
 Target: resnet18-transformer with DDIM-10 at most 100 ms p50, for 10 Hz control on a PC without a
-GPU. One JSON object per line, then the samplers (or the revisions) side by side as ratios.
+GPU. --demo: the README demo's policy instead (experiment=cpu_demo: Res18/UNet, 32x32 cameras, one
+frame). --compile-cache: per architecture and sampler, two fresh processes share a new, empty
+TORCHINDUCTOR_CACHE_DIR (under --cache-dir, else a temporary one) and each times its policy's first
+compiled call, the compile included (wall and CPU seconds, --threads compile workers): what the first
+and every later process on a machine pay. One
+JSON object per line, then the samplers (or the revisions) side by side as ratios.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
+import shutil
 import sys
+import tempfile
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -26,12 +36,15 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from bench import baseline  # noqa: E402
-from bench.policy_common import TABLE1, arch_name, compose_arch, fit_synthetic_normalizer, profile_parts, synthetic_batch  # noqa: E402
+from bench.policy_common import (IMAGE_SIZE, N_OBS_STEPS, TABLE1, arch_name, compose_arch,  # noqa: E402
+                                 fit_synthetic_normalizer, profile_parts, synthetic_batch)
 from diffusion_framework.policy.parts import make_policy  # noqa: E402
 
 SAMPLERS = [("ddpm", 100), ("ddim", 16), ("ddim", 10), ("dpmsolver++", 5), ("unipc", 5)]
 TARGET = {"arch": "resnet18-transformer", "sampler": "ddim-10", "p50_ms": 100.0}
 PARTS = ["encoder", "condition", "denoiser step", "sampler step"]
+DEMO = {"extra": ["experiment=cpu_demo"], "image_size": 32, "n_obs_steps": 1}  # the README demo's policy
+DEMO_ARCH = ("resnet18", "unet")
 
 
 def latencies(fn, calls: int) -> np.ndarray:
@@ -44,30 +57,83 @@ def latencies(fn, calls: int) -> np.ndarray:
     return np.asarray(out)
 
 
-def policy_and_obs(encoder: str, denoiser: str, kind: str, steps: int, precision: str = "fp32", compile: bool = False):
-    policy = make_policy(compose_arch(encoder, denoiser).policy).eval()
+def policy_and_obs(encoder: str, denoiser: str, kind: str, steps: int, precision: str = "fp32", compile: bool = False,
+                   demo: bool = False):
+    size = DEMO if demo else {"extra": [], "image_size": IMAGE_SIZE, "n_obs_steps": N_OBS_STEPS}
+    policy = make_policy(compose_arch(encoder, denoiser, **size).policy).eval()
     fit_synthetic_normalizer(policy)
     policy.set_noise_scheduler(kind, steps)
     if precision != "fp32":
         policy.set_precision(precision)
     if compile:
         policy.compile_for_inference()
-    return policy, synthetic_batch(1)["obs"]
+    return policy, synthetic_batch(1, image_size=size["image_size"], n_obs_steps=size["n_obs_steps"])["obs"]
+
+
+def first_call(encoder: str, denoiser: str, kind: str, steps: int, precision: str = "fp32", demo: bool = False) -> dict:
+    """Seconds of a compiled policy's first predict_action (the compile, from TORCHINDUCTOR_CACHE_DIR's
+    caches where they hold it); run in a fresh process (--compile-cache)."""
+    import resource
+
+    from torch._dynamo.utils import counters
+
+    def cpu_now() -> float:  # this process's and its finished children's (the C++ compiler's) CPU seconds
+        children = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return time.process_time() + children.ru_utime + children.ru_stime
+
+    policy, obs = policy_and_obs(encoder, denoiser, kind, steps, precision, compile=True, demo=demo)
+    start, cpu = time.perf_counter(), cpu_now()
+    policy.predict_action(obs)
+    wall_s, cpu_s = time.perf_counter() - start, cpu_now() - cpu
+    caches = {f"{group}_{event}": n for group in ("inductor", "aot_autograd")
+              for event, n in counters[group].items() if "cache" in event}
+    return {"first_call_s": round(wall_s, 2), "first_call_cpu_s": round(cpu_s, 2), "caches": caches}
+
+
+def compile_cache(encoder: str, denoiser: str, kind: str, steps: int, threads: int, precision: str = "fp32",
+                  demo: bool = False, root: str | None = None) -> dict:
+    """The first compiled call in a process with an empty compile cache (cold) and in the next one (warm)."""
+    kwargs = dict(encoder=encoder, denoiser=denoiser, kind=kind, steps=steps, precision=precision, demo=demo)
+    cache = tempfile.mkdtemp(prefix="inductor_cache_", dir=root)
+    # what the two processes inherit: the cache, and as many compile workers as threads (in-process for 1,
+    # so that the CPU seconds count the whole compile)
+    env = {"TORCHINDUCTOR_CACHE_DIR": cache,
+           "TORCHINDUCTOR_COMPILE_THREADS": os.environ.get("TORCHINDUCTOR_COMPILE_THREADS", str(threads))}
+    before = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    try:
+        cold, warm = (baseline.call(baseline.REPO, "bench.inference", "first_call", kwargs, threads) for _ in range(2))
+    finally:
+        for k, v in before.items():
+            if v is None:
+                del os.environ[k]
+            else:
+                os.environ[k] = v
+        shutil.rmtree(cache, ignore_errors=True)
+    return {"bench": "inference_compile_cache", "arch": arch_name(encoder, denoiser), "sampler": f"{kind}-{steps}",
+            "size": "cpu_demo" if demo else "paper", "precision": precision, "threads": threads,
+            "cold_first_call_s": cold["first_call_s"], "warm_first_call_s": warm["first_call_s"],
+            "ratio": round(cold["first_call_s"] / warm["first_call_s"], 2),
+            # CPU seconds (the process and its C++ compiles), robust to other load; the caches' hits and misses
+            "cold_cpu_s": cold["first_call_cpu_s"], "warm_cpu_s": warm["first_call_cpu_s"],
+            "cold_caches": cold["caches"], "warm_caches": warm["caches"]}
 
 
 def measure(encoder: str, denoiser: str, kind: str, steps: int, calls: int, precision: str = "fp32",
-            compile: bool = False) -> dict:
+            compile: bool = False, demo: bool = False) -> dict:
     """p50/p95 milliseconds of predict_action at batch 1, and of its encoder part; with `compile`,
     also the seconds the first call took (the compile)."""
-    policy, obs = policy_and_obs(encoder, denoiser, kind, steps, precision, compile)
+    policy, obs = policy_and_obs(encoder, denoiser, kind, steps, precision, compile, demo)
     start = time.perf_counter()
     policy.predict_action(obs)  # the first call: compiles a compiled policy
     first_s = time.perf_counter() - start
-    with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16"):
+    with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=policy.precision == "bf16"):
         enc = latencies(lambda: policy.encode_obs(obs), calls)
     ms = latencies(lambda: policy.predict_action(obs), calls)
     row = {"bench": "inference", "arch": arch_name(encoder, denoiser), "sampler": f"{kind}-{steps}",
-           "precision": precision, **({"compile": True, "first_call_s": round(first_s, 1)} if compile else {}),
+           "precision": precision, **({"precision_used": policy.precision} if precision == "auto" else {}),
+           **({"size": "cpu_demo"} if demo else {}),
+           **({"compile": True, "first_call_s": round(first_s, 1)} if compile else {}),
            "batch": 1,
            "p50_ms": round(float(np.percentile(ms, 50)), 1), "p95_ms": round(float(np.percentile(ms, 95)), 1),
            "encoder_p50_ms": round(float(np.median(enc)), 1), "calls": len(ms), "threads": torch.get_num_threads()}
@@ -78,9 +144,9 @@ def measure(encoder: str, denoiser: str, kind: str, steps: int, calls: int, prec
 
 
 def profile(encoder: str, denoiser: str, kind: str, steps: int, calls: int, precision: str = "fp32",
-            compile: bool = False) -> dict:
+            compile: bool = False, demo: bool = False) -> dict:
     """Milliseconds per part of one predict_action call (all sampling steps summed)."""
-    policy, obs = policy_and_obs(encoder, denoiser, kind, steps, precision, compile)
+    policy, obs = policy_and_obs(encoder, denoiser, kind, steps, precision, compile, demo)
     return {"bench": "inference_profile", "arch": arch_name(encoder, denoiser), "sampler": f"{kind}-{steps}",
             "precision": precision, "compile": compile, "calls": calls, "threads": torch.get_num_threads(),
             **profile_parts(lambda: policy.predict_action(obs), PARTS, calls)}
@@ -97,18 +163,34 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=2, help="alternating rounds of --baseline")
     parser.add_argument("--profile", action="store_true", help="milliseconds per part of a call")
     parser.add_argument("--precision", default="fp32",
-                        help="the policy's inference arithmetic, fp32 and/or bf16 (comma-separated: side by side)")
+                        help="the policy's inference arithmetic, fp32, bf16 and/or auto (comma-separated: side by "
+                             "side)")
     parser.add_argument("--compile", default="off",
                         help="torch.compile the policy (policy.compile_for_inference): off and/or on, side by side")
+    parser.add_argument("--demo", action="store_true", help="the README demo's policy instead of the paper-size ones")
+    parser.add_argument("--compile-cache", action="store_true",
+                        help="the compiled first call cold (empty compile cache) and warm (a second process)")
+    parser.add_argument("--cache-dir", default=None,
+                        help="--compile-cache: make its (temporary, emptied) cache directories here")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     archs = [a for a in TABLE1 if args.arch in (None, arch_name(*a))]
     samplers = [s for s in SAMPLERS if args.sampler in (None, f"{s[0]}-{s[1]}")]
     precisions, compiles = args.precision.split(","), args.compile.split(",")
-    if not archs or not samplers or not set(precisions) <= {"fp32", "bf16"} or not set(compiles) <= {"off", "on"}:
+    if (not archs or not samplers or not set(precisions) <= {"fp32", "bf16", "auto"}
+            or not set(compiles) <= {"off", "on"}):
         parser.error(f"--arch/--sampler/--precision/--compile: expected one of {[arch_name(*a) for a in TABLE1]} / "
-                     f"{[f'{k}-{s}' for k, s in SAMPLERS]} / fp32,bf16 / off,on")
+                     f"{[f'{k}-{s}' for k, s in SAMPLERS]} / fp32,bf16,auto / off,on")
+    if args.demo:
+        archs = [DEMO_ARCH]
+    if args.compile_cache:
+        for encoder, denoiser in archs:
+            for kind, steps in samplers:
+                for precision in precisions:
+                    print(json.dumps(compile_cache(encoder, denoiser, kind, steps, args.threads, precision, args.demo,
+                                                   args.cache_dir)), flush=True)
+        return
     variants = {f"{p}{'+compile' if c == 'on' else ''}": {"precision": p, "compile": c == "on"}
                 for p in precisions for c in compiles}
     baseline_root = baseline.tree(args.baseline) if args.baseline else None  # exported once
@@ -116,7 +198,7 @@ def main() -> None:
     for encoder, denoiser in archs:
         for kind, steps in samplers:
             kwargs = dict(encoder=encoder, denoiser=denoiser, kind=kind, steps=steps,
-                          calls=args.ddpm_calls if steps > 20 else args.calls)
+                          calls=args.ddpm_calls if steps > 20 else args.calls, **({"demo": True} if args.demo else {}))
             if args.profile:
                 for variant in variants.values():
                     print(json.dumps(profile(**kwargs, **variant)), flush=True)

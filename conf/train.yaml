@@ -6,6 +6,10 @@
 #   python train.py task=block_pick training.init_from=<run>/checkpoints/epoch=0650.ckpt
 #   python train.py training.resume=true hydra.run.dir=<existing run dir>
 defaults:
+  # train.yaml's own settings (the windows n_obs_steps / horizon / n_action_steps, seed, policy, logging),
+  # their defaults and types: diffusion_framework/train_config.py (TrainConfig; the policy block:
+  # diffusion_framework/policy/config.py)
+  - /schema/main/train@_here_
   - task: pick_place
   - encoder: resnet18
   - denoiser: transformer
@@ -18,41 +22,6 @@ defaults:
   - /schema/train/training@training              # TrainingConfig: budget, grad clip, validation, checkpoints, resume
   - _self_
   - experiment: null           # after _self_, so a preset's values win over this file's
-
-_target_: workspaces.train_diffusion_workspace.TrainDiffusionWorkspace
-
-# Observation / action windows (eval reads these too).
-n_obs_steps: 2
-horizon: 16
-n_action_steps: 8
-seed: 42
-
-policy:
-  _target_: diffusion_framework.policy.diffusion_policy.DiffusionPolicy
-  shape_meta: ${task.shape_meta}
-  image_size: ${task.image_size}
-  encoder: ${encoder}
-  denoiser: ${denoiser}
-  noise_scheduler:
-    _target_: diffusers.DDPMScheduler
-    num_train_timesteps: 100
-    beta_schedule: squaredcos_cap_v2
-    clip_sample: true
-    prediction_type: epsilon
-  horizon: ${horizon}
-  n_obs_steps: ${n_obs_steps}
-  n_action_steps: ${n_action_steps}
-  rotation_6d: true              # learn poses with a 6-D rotation; false: raw rotation vectors
-  rotation_normalization: limits # identity: the 6-D rotation's components (in [-1, 1]) are not stretched
-  relative_position: false       # true: learn the chunk's positions as offsets from the arm's current position
-  inference_scheduler: ddim      # default sampler of predict_action; eval may change it
-  num_inference_steps: 10
-
-logging:
-  mode: offline                  # offline | online | disabled
-  project: diffusion_framework
-  name: null                     # default: the run dir relative to outputs/train
-  group: null                    # default: a multirun's sweep dir (its runs side by side); tags: task/encoder/denoiser
 
 hydra:
   run:

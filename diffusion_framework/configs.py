@@ -3,9 +3,11 @@
 A schema holds the component's defaults (its only copy) and its types; Hydra merges the yaml and
 the command line onto it, so a misspelt key or a value of the wrong type is an error naming the
 key before anything runs. Call `register_configs()` before composing (the entry points and the test
-helpers do); the yaml files name the schemas as `/schema/<group>/<name>@_here_`. The settings of the
-entry points (train.yaml's blocks, collect.yaml's and eval_real.yaml's own keys: `VALIDATED`) are
-range-checked by `validate` too, which `compose_config` and each entry point's main run first.
+helpers do); the yaml files name the schemas as `/schema/<group>/<name>@_here_`. Every group is typed
+(a polymorphic one, encoder or denoiser, by one schema per option), and so is each entry point's top level
+(`main`), so a key an experiment preset (`@package _global_`) misspells fails where it lands. The settings
+of the entry points (train.yaml's blocks, the main configs' own keys: `VALIDATED`) are range-checked by
+`validate` too, which `compose_config` and each entry point's main run first.
 """
 from __future__ import annotations
 
@@ -23,11 +25,13 @@ from diffusion_framework.env.config import RealEnvConfig, SimEnvConfig
 from diffusion_framework.env.robots.franka import FrankaConfig
 from diffusion_framework.env.robots.sim_robot import SimArm
 from diffusion_framework.env.robots.ur import URArm
+from diffusion_framework.env.task_config import TaskConfig
 from diffusion_framework.env.teleop.keyboard import KeyboardTeleopConfig
 from diffusion_framework.env.teleop.quest import QuestTeleopConfig
 from diffusion_framework.env.teleop.scripted import ScriptedTeleopConfig
 from diffusion_framework.env.teleop.spacemouse import SpaceMouseTeleopConfig
 from diffusion_framework.eval.ballot import SimBallotConfig, TerminalBallotConfig, WebBallotConfig
+from diffusion_framework.eval.deploy import DeployConfig
 from diffusion_framework.experiments.camera_placement import CameraPlacement
 from diffusion_framework.experiments.demo_scaling import DemoScaling
 from diffusion_framework.experiments.multitask_finetune import MultitaskFinetune
@@ -37,9 +41,13 @@ from diffusion_framework.eval.evaluate import EvalPolicyConfig, EvalRealConfig
 from diffusion_framework.eval.rollout import RolloutConfig
 from diffusion_framework.eval.wandb_report import EvalLoggingConfig
 from diffusion_framework.model.ema import EMAConfig
+from diffusion_framework.model.encoders import FPNEncoderConfig, ResNetEncoderConfig
 from diffusion_framework.model.optimizer import AdamWRecipeConfig
 from diffusion_framework.model.training_config import (DataLoaderConfig, DatasetConfig, TrainingConfig,
                                                        ValDataLoaderConfig)
+from diffusion_framework.model.transformer import TransformerDenoiserConfig
+from diffusion_framework.model.unet1d import ConditionalUnet1DConfig
+from diffusion_framework.train_config import TrainConfig
 
 CONF_DIR = os.path.normpath(os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "conf"))
 
@@ -51,13 +59,17 @@ SCHEMAS = {
                "spacemouse": SpaceMouseTeleopConfig, "quest": QuestTeleopConfig},
     "ballot": {"sim": SimBallotConfig, "terminal": TerminalBallotConfig, "web": WebBallotConfig},
     "optimizer": {"adamw": AdamWRecipeConfig},
+    "task": {"base": TaskConfig},  # every conf/task/*.yaml: /schema/task/base@_here_
+    "encoder": {"resnet18": ResNetEncoderConfig, "resnet34": ResNetEncoderConfig, "fpn_resnet34": FPNEncoderConfig},
+    "denoiser": {"unet": ConditionalUnet1DConfig, "transformer": TransformerDenoiserConfig},
     "eval": {"policy": EvalPolicyConfig, "rollout": RolloutConfig, "logging": EvalLoggingConfig},
     "study": {"table1": Table1, "demo_scaling": DemoScaling, "multitask_finetune": MultitaskFinetune,
               "camera_placement": CameraPlacement},
     "study/scale": {"paper": Scale, "cpu_small": Scale, "cpu": Scale},
     "train": {"training": TrainingConfig, "ema": EMAConfig, "dataset": DatasetConfig, "dataloader": DataLoaderConfig,
               "val_dataloader": ValDataLoaderConfig},
-    "main": {"collect": CollectConfig, "eval_real": EvalRealConfig},  # collect.yaml's, eval_real.yaml's own keys
+    # the entry points' own keys: train.yaml's (beside its groups and blocks), collect.yaml's, ...
+    "main": {"train": TrainConfig, "collect": CollectConfig, "eval_real": EvalRealConfig, "deploy": DeployConfig},
 }
 VALIDATED = (*SCHEMAS["train"].values(), *SCHEMAS["main"].values())
 _UNSET = object()

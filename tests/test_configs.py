@@ -1,5 +1,7 @@
 """Typed configs: every component is composed onto its schema, whose defaults are their only copy;
 misspelt keys and wrong types fail when the config is composed, values when it is built."""
+import inspect
+import os
 import re
 import shutil
 from dataclasses import MISSING, fields, is_dataclass
@@ -13,7 +15,14 @@ from diffusion_framework.configs import CONF_DIR, SCHEMAS, compose_config
 from diffusion_framework.env import make_env, make_teleop
 from diffusion_framework.env.cameras.rigs import OpenCVCameraRig, SimCameraRig
 from diffusion_framework.env.teleop.keyboard import KeyboardTeleop
+from diffusion_framework.env.task_config import PaperFacts, SimTaskConfig, TaskConfig
 from diffusion_framework.eval.ballot import SimBallot, make_ballot
+from diffusion_framework.model.encoders import FPNEncoderConfig, ObsEncoder, ResNetEncoderConfig
+from diffusion_framework.model.transformer import TransformerDenoiser, TransformerDenoiserConfig
+from diffusion_framework.model.unet1d import ConditionalUnet1D, ConditionalUnet1DConfig
+from diffusion_framework.policy.config import DiffusionPolicyConfig
+from diffusion_framework.policy.diffusion_policy import DiffusionPolicy
+from diffusion_framework.policy.parts import PASSED_BY_POLICY
 from helpers_env import compose_collect
 
 
@@ -45,15 +54,54 @@ def _leaves(node: dict, prefix: str = "") -> dict:
 
 
 @pytest.mark.parametrize("group, name", [(g, n) for g, names in SCHEMAS.items() for n in names
-                                          if g not in ("eval", "train", "main") and (g, n) != ("optimizer", "adamw")])
+                                          if g not in ("eval", "train", "main", "task")
+                                          and (g, n) != ("optimizer", "adamw")])
 def test_no_yaml_restates_a_default_its_schema_holds(group, name):
     """Each default lives in its schema only: a group's yaml sets only what differs from it (train.yaml's
-    blocks and the main configs: test_the_main_configs_take_their_settings_from_schemas_and_restate_no_default)."""
+    blocks and the main configs: test_the_main_configs_take_their_settings_from_schemas_and_restate_no_default;
+    the tasks: test_every_task_yaml_starts_from_the_task_schema_and_restates_none_of_its_defaults)."""
     raw = OmegaConf.to_container(OmegaConf.load(f"{CONF_DIR}/{group}/{name}.yaml"))
     assert f"/schema/{group}/{name}@_here_" in raw.pop("defaults")
     defaults = _schema_defaults(SCHEMAS[group][name])
     restated = {k: v for k, v in _leaves(raw).items() if k in defaults and OmegaConf.create({"v": v}).v == defaults[k]}
     assert restated == {}, f"conf/{group}/{name}.yaml restates its schema's defaults {restated}"
+
+
+TASKS = sorted(f[:-5] for f in os.listdir(f"{CONF_DIR}/task") if f.endswith(".yaml"))
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_every_task_yaml_starts_from_the_task_schema_and_restates_none_of_its_defaults(task):
+    raw = OmegaConf.to_container(OmegaConf.load(f"{CONF_DIR}/task/{task}.yaml"))
+    assert "/schema/task/base@_here_" in raw.pop("defaults")
+    defaults = {**_schema_defaults(TaskConfig), **{f"sim.{k}": v for k, v in _schema_defaults(SimTaskConfig).items()}}
+    restated = {k: v for k, v in _leaves(raw).items() if k in defaults and OmegaConf.create({"v": v}).v == defaults[k]}
+    assert restated == {}, f"conf/task/{task}.yaml restates its schema's defaults {restated}"
+    # what the studies and multi-task training read from the yaml itself (no schema merged) stays in it
+    assert {"name", "dataset_path", "shape_meta", "n_cases", "time_limit_s"} <= set(raw) and raw["name"] == task
+    cfg = compose_config("train", [f"task={task}"])
+    assert OmegaConf.get_type(cfg.task) is TaskConfig and OmegaConf.get_type(cfg.task.sim) is SimTaskConfig
+    assert OmegaConf.get_type(cfg.task.paper) is PaperFacts and cfg.task.sim.task == task
+
+
+@pytest.mark.parametrize("schema, cls, passed", [
+    (ResNetEncoderConfig, ObsEncoder, PASSED_BY_POLICY["encoder"]),
+    (FPNEncoderConfig, ObsEncoder, PASSED_BY_POLICY["encoder"]),
+    (ConditionalUnet1DConfig, ConditionalUnet1D, PASSED_BY_POLICY["denoiser"]),
+    (TransformerDenoiserConfig, TransformerDenoiser, PASSED_BY_POLICY["denoiser"]),
+    (DiffusionPolicyConfig, DiffusionPolicy, set()),
+])
+def test_the_policy_part_schemas_are_their_constructors_arguments_with_the_same_defaults(schema, cls, passed):
+    """A composed policy config names only arguments its class takes (make_policy refuses others), and a
+    policy file written before a key existed (its constructor default fills it in) builds the same policy."""
+    params = {n: p for n, p in inspect.signature(cls.__init__).parameters.items() if n != "self" and n not in passed}
+    keys = [f.name for f in fields(schema) if f.name not in ("_target_", "_partial_")]
+    assert set(keys) <= set(params), f"{schema.__name__} declares {sorted(set(keys) - set(params))}"
+    for key, value in _schema_defaults(schema).items():
+        name = key.split(".")[0]
+        if name in params and params[name].default is not inspect.Parameter.empty and key != "backbone":
+            default = params[name].default
+            assert (list(default) if isinstance(default, tuple) else default) == value, key
 
 
 def test_eval_real_takes_its_policy_and_rollout_blocks_from_their_schemas():
@@ -176,7 +224,8 @@ def test_a_nonsense_setting_is_refused_when_composed_naming_the_key_and_the_rang
     ("train", "training", ("train", "training")), ("train", "ema", ("train", "ema")),
     ("train", "dataset", ("train", "dataset")), ("train", "dataloader", ("train", "dataloader")),
     ("train", "val_dataloader", ("train", "val_dataloader")),
-    ("collect", "_here_", ("main", "collect")), ("eval_real", "_here_", ("main", "eval_real")),
+    ("train", "_here_", ("main", "train")), ("collect", "_here_", ("main", "collect")),
+    ("eval_real", "_here_", ("main", "eval_real")),
 ])
 def test_the_main_configs_take_their_settings_from_schemas_and_restate_no_default(name, key, schema):
     group, schema_name = schema
@@ -196,6 +245,15 @@ def test_the_settings_keep_their_defaults():
     assert (train.training.num_epochs, train.training.grad_clip_norm, train.training.val_every) == (600, 1.0, 1)
     assert (train.ema.power, train.ema.max_value, train.dataset.val_ratio) == (0.75, 0.9999, 0.05)
     assert (train.dataloader.num_workers, train.val_dataloader.num_workers, train.dataloader.pin_memory) == (4, 2, True)
+    assert (train.n_obs_steps, train.horizon, train.n_action_steps, train.seed, train.logging.mode) == (2, 16, 8, 42,
+                                                                                                        "offline")
+    assert (train.policy.horizon, train.policy.image_size, train.policy.encoder) == (16, [96, 96], train.encoder)
+    assert (train.policy.noise_scheduler.num_train_timesteps, train.policy.inference_scheduler) == (100, "ddim")
+    assert (train.encoder.backbone, train.encoder.crop_ratio, train.encoder.stages, train.denoiser.n_layers) == (
+        "resnet18", 0.875, 4, 8)
+    assert (train.task.sim.case_seed, train.task.sim.jitter_m, train.task.sim.jitter_yaw) == (0, 0.01, 0.15)
+    unet_fpn = compose_config("train", ["denoiser=unet", "encoder=fpn_resnet34"])
+    assert list(unet_fpn.denoiser.down_dims) == [256, 512, 1024] and unet_fpn.encoder.fpn_channels == 128
     collect_cfg = compose_config("collect", ["operator=t"])
     assert (collect_cfg.n_episodes, collect_cfg.max_attempts, collect_cfg.dataset_path) == (10, None,
                                                                                             collect_cfg.task.dataset_path)

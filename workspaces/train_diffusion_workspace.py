@@ -20,6 +20,7 @@ from tqdm.auto import tqdm
 
 from diffusion_framework.common.checkpoint import copy_checkpoint, load_checkpoint
 from diffusion_framework.common.distributed import Distributed, GlobalBatchSampler
+from diffusion_framework.common.hardware import resolve_amp, resolve_device, use_compile_cache
 from diffusion_framework.common.logging import RunLogger, run_tags
 from diffusion_framework.common.manifest import (ADDED_LATER, RunManifest, architecture_label, manifest_path,
                                                  policy_file_path, read_manifest, write_manifest)
@@ -33,20 +34,6 @@ from workspaces.base_workspace import (BaseWorkspace, get_rng_state, seed_everyt
                                        task_names_from_overrides)
 
 log = logging.getLogger(__name__)
-
-
-def resolve_device(name: str, local_rank: int = 0) -> torch.device:
-    """training.device; `auto` is this process's GPU (cuda:LOCAL_RANK under torchrun) if there is one. A GPU
-    this machine does not have is a ValueError naming the setting."""
-    if name == "auto":
-        return torch.device(f"cuda:{local_rank}" if torch.cuda.is_available() else "cpu")
-    device = torch.device(name)
-    if device.type == "cuda":
-        have = torch.cuda.device_count()  # 0 where there is no GPU or no driver
-        if (device.index or 0) >= have:
-            raise ValueError(f"training.device={name}: this machine has {have} CUDA device(s); "
-                             "expected cpu, auto or one of its GPUs")
-    return device
 
 
 class PolicyLoss(torch.nn.Module):
@@ -150,10 +137,9 @@ class TrainDiffusionWorkspace(BaseWorkspace):
         self.optimizer = self.recipe.build(self.model)
         self.loader_generator = torch.Generator()
         self.lr_scheduler = None  # needs the number of batches per epoch; built in run()
-        self.amp = bool(cfg.training.amp)
-        if self.amp and self.device.type == "cpu" and not torch.ops.mkldnn._is_mkldnn_bf16_supported():
-            log.warning("training.amp=true on a CPU without native bf16 (AVX512-BF16 or AMX): bf16 is emulated "
-                        "and slower than fp32 here")
+        self.amp = resolve_amp(cfg.training.amp, self.device)  # auto: bf16 where the device has it natively
+        log.info("training on %s (training.device=%s) in %s (training.amp=%s)", self.device, cfg.training.device,
+                 "bf16 autocast" if self.amp else "fp32", cfg.training.amp)
 
     @property
     def eval_policy(self) -> DiffusionPolicy:
@@ -307,6 +293,7 @@ class TrainDiffusionWorkspace(BaseWorkspace):
             self.loss = torch.nn.parallel.DistributedDataParallel(
                 self.loss, device_ids=[self.device.index] if cuda else None)
         if self.cfg.training.compile:
+            use_compile_cache()  # compiled graphs kept on disk for the next process
             self.loss = torch.compile(self.loss)
 
     def _restore_or_start(self) -> bool:
@@ -352,7 +339,8 @@ class TrainDiffusionWorkspace(BaseWorkspace):
             operators=sorted(self.train_set.operators | self.val_set.operators),
             arrangers=sorted(self.train_set.arrangers | self.val_set.arrangers), normalizer=normalizer,
             n_obs_steps=int(cfg.n_obs_steps), horizon=int(cfg.horizon), n_action_steps=int(cfg.n_action_steps),
-            image_size=[int(n) for n in cfg.task.image_size], seed=int(cfg.seed))
+            image_size=[int(n) for n in cfg.task.image_size], seed=int(cfg.seed),
+            precision="bf16" if self.amp else "fp32")
 
     def _record_manifest(self, resumed: bool) -> None:
         """Write <run dir>/manifest.json; a resumed run's manifest must stay the one it was started with."""

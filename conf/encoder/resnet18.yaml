@@ -1,13 +1,6 @@
 # ResNet18 per camera (GroupNorm; its last map average-pooled, or pooled into keypoints) + the low-dim state.
-_target_: diffusion_framework.model.encoders.ObsEncoder
-_partial_: true            # the policy adds shape_meta and image_size
-backbone: resnet18
-pretrained_path: null      # local torchvision ImageNet state dict (.pth); never downloaded
-share_rgb_model: false     # true: one backbone for all cameras
-crop_ratio: 0.875          # random crop in training, centre crop in eval (96 -> 84)
-imagenet_norm: true
-feature_dim: null          # int: project each camera's features to this size
-pool: avg                  # avg | spatial_softmax (keypoints: expected image coordinates of learned maps)
-num_keypoints: 32          # per camera, with pool=spatial_softmax
-stem_maxpool: true         # false: half the trunk's stride (small images keep a map with extent)
-stages: 4                  # ResNet stages kept (4: up to C5; 3 ends at C4, stride 16)
+# Knobs and defaults (pool, num_keypoints, crop_ratio, feature_dim, stem_maxpool, stages, share_rgb_model,
+# pretrained_path, ...): diffusion_framework/model/encoders.py (ResNetEncoderConfig).
+defaults:
+  - /schema/encoder/resnet18@_here_
+  - _self_

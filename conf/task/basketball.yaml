@@ -1,7 +1,11 @@
 # Basketball (Table I): pick up a tennis ball and place it into a toy basketball hoop.
+# Keys, types and defaults (image_size, sim's case_seed and jitter): diffusion_framework/env/task_config.py
+# (TaskConfig).
+defaults:
+  - /schema/task/base@_here_
+  - _self_
 name: basketball
 dataset_path: data/basketball.zarr
-image_size: [96, 96]
 shape_meta:
   obs:
     camera_0: {type: rgb}
@@ -12,9 +16,6 @@ n_cases: 2
 time_limit_s: 25
 sim:
   task: basketball
-  case_seed: 0                # the 2 cases (initial layouts) derive from it
-  jitter_m: 0.01              # per-episode placement noise around the case layout (m)
-  jitter_yaw: 0.15            # ... and yaw noise (rad)
 paper:                        # Table I (/work/shared/paper/table1_tasks.csv)
   n_demos: 100
   n_cases: 2

@@ -1,7 +1,11 @@
 # BlockPick (Table I): the red cube to the red plate, then the green cube to the left plate.
+# Keys, types and defaults (image_size, sim's case_seed and jitter): diffusion_framework/env/task_config.py
+# (TaskConfig).
+defaults:
+  - /schema/task/base@_here_
+  - _self_
 name: block_pick
 dataset_path: data/block_pick.zarr
-image_size: [96, 96]
 shape_meta:
   obs:
     camera_0: {type: rgb}
@@ -18,6 +22,3 @@ paper:                        # Table I (shared/paper/table1_tasks.csv)
   description: pick the red cube to the red plate then the green cube to the left plate
 sim:
   task: block_pick
-  case_seed: 0                # the 10 cases (initial layouts) derive from it
-  jitter_m: 0.01              # per-episode placement noise around the case layout (m)
-  jitter_yaw: 0.15            # ... and yaw noise (rad)

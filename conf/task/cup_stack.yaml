@@ -1,7 +1,11 @@
 # CupStack (Table I): stack the purple cup onto the blue one, then the unpainted cup on top.
+# Keys, types and defaults (image_size, sim's case_seed and jitter): diffusion_framework/env/task_config.py
+# (TaskConfig).
+defaults:
+  - /schema/task/base@_here_
+  - _self_
 name: cup_stack
 dataset_path: data/cup_stack.zarr
-image_size: [96, 96]
 shape_meta:
   obs:
     camera_0: {type: rgb}
@@ -12,9 +16,6 @@ n_cases: 10
 time_limit_s: 40              # the scripted expert takes 19 s on average (26 s at most in 200 episodes)
 sim:
   task: cup_stack
-  case_seed: 0                # the 10 cases (initial layouts) derive from it
-  jitter_m: 0.01              # per-episode placement noise around the case layout (m)
-  jitter_yaw: 0.15            # ... and yaw noise (rad)
 paper:                        # Table I (/work/shared/paper/table1_tasks.csv)
   n_demos: 200
   n_cases: 10

@@ -1,8 +1,12 @@
 # PickBigV2 (Table I): out of four candidates pick the largest cubes from two and place them on a plate.
 # Sim twin: four same-coloured cubes of clearly different sizes; the largest onto the plate, the others off it.
+# Keys, types and defaults (image_size, sim's case_seed and jitter): diffusion_framework/env/task_config.py
+# (TaskConfig).
+defaults:
+  - /schema/task/base@_here_
+  - _self_
 name: pick_big_v2
 dataset_path: data/pick_big_v2.zarr
-image_size: [96, 96]          # H, W of both cameras, as recorded and as trained
 shape_meta:
   obs:
     camera_0: {type: rgb}     # global view; shape (3, *image_size)
@@ -19,6 +23,3 @@ paper:                        # Table I (shared/paper/table1_tasks.csv)
   description: out of four candidates pick the largest cubes from two and place them on a plate
 sim:                          # the simulated twin
   task: pick_big_v2           # name in diffusion_framework.sim.tasks
-  case_seed: 0                # the 12 cases (initial layouts) derive from it
-  jitter_m: 0.01              # per-episode placement noise around the case layout (m)
-  jitter_yaw: 0.15            # ... and yaw noise (rad)

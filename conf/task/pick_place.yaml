@@ -1,7 +1,11 @@
 # PickPlace (Table I): grab a bottle and place it into a paper-plate receptacle.
+# Keys, types and defaults (image_size, sim's case_seed and jitter): diffusion_framework/env/task_config.py
+# (TaskConfig).
+defaults:
+  - /schema/task/base@_here_
+  - _self_
 name: pick_place
 dataset_path: data/pick_place.zarr
-image_size: [96, 96]          # H, W of both cameras, as recorded and as trained
 shape_meta:
   obs:
     camera_0: {type: rgb}     # global view; shape (3, *image_size)
@@ -18,6 +22,3 @@ paper:                        # Table I (shared/paper/table1_tasks.csv)
   description: grab a bottle and place it into a paper plate receptacle
 sim:                          # the simulated twin
   task: pick_place            # name in diffusion_framework.sim.tasks
-  case_seed: 0                # the 10 cases (initial layouts) derive from it
-  jitter_m: 0.01              # per-episode placement noise around the case layout (m)
-  jitter_yaw: 0.15            # ... and yaw noise (rad)

@@ -1,7 +1,11 @@
 # ShapeDistinguish (Table I): put the foam shape matching the drawn card onto the plate.
+# Keys, types and defaults (image_size, sim's case_seed and jitter): diffusion_framework/env/task_config.py
+# (TaskConfig).
+defaults:
+  - /schema/task/base@_here_
+  - _self_
 name: shape_distinguish
 dataset_path: data/shape_distinguish.zarr
-image_size: [96, 96]
 shape_meta:
   obs:
     camera_0: {type: rgb}
@@ -12,9 +16,6 @@ n_cases: 10
 time_limit_s: 25              # the scripted expert takes 10 s on average (14 s at most in 200 episodes)
 sim:
   task: shape_distinguish
-  case_seed: 0                # the 10 cases (shown card and layout) derive from it
-  jitter_m: 0.01              # per-episode placement noise around the case layout (m)
-  jitter_yaw: 0.15            # ... and yaw noise (rad)
 paper:                        # Table I (/work/shared/paper/table1_tasks.csv)
   n_demos: 120
   n_cases: 10

@@ -1,8 +1,12 @@
 # WhichCube (Table I): place three pink cubes onto their corresponding identity cards.
 # Sim twin: three pink cubes of three sizes, each onto the card sized for it (diffusion_framework/sim/tasks/which_cube.py).
+# Keys, types and defaults (image_size, sim's case_seed and jitter): diffusion_framework/env/task_config.py
+# (TaskConfig).
+defaults:
+  - /schema/task/base@_here_
+  - _self_
 name: which_cube
 dataset_path: data/which_cube.zarr
-image_size: [96, 96]          # H, W of both cameras, as recorded and as trained
 shape_meta:
   obs:
     camera_0: {type: rgb}     # global view; shape (3, *image_size)
@@ -19,6 +23,3 @@ paper:                        # Table I (shared/paper/table1_tasks.csv)
   description: place three pink cubes onto their corresponding identity cards
 sim:                          # the simulated twin
   task: which_cube            # name in diffusion_framework.sim.tasks
-  case_seed: 0                # the 10 cases (initial layouts) derive from it
-  jitter_m: 0.01              # per-episode placement noise around the case layout (m)
-  jitter_yaw: 0.15            # ... and yaw noise (rad)

@@ -18,7 +18,8 @@ SCHEMA_VERSION = 1
 ENCODER_LABELS = {"resnet18": "Res18", "resnet34": "Res34", "fpn_resnet34": "FPN"}
 DENOISER_LABELS = {"unet": "UNet", "transformer": "TF"}
 SPLIT_KEYS = ("path", "train", "val")
-ADDED_LATER = ("arrangers",)  # fields younger than schema version 1: None when an older run's manifest lacks them
+# fields younger than schema version 1: None when an older run's manifest lacks them
+ADDED_LATER = ("arrangers", "precision")
 
 
 def architecture_label(encoder: str | None, denoiser: str | None) -> str:
@@ -40,6 +41,8 @@ class RunManifest:
     buffer, {"path", "train": episode ids, "val": episode ids}, after `filters` and `max_episodes`. `n_demos`: the
     episodes of all splits, teleoperated by `operators`, their scenes arranged by `arrangers` ("sim": the
     simulation, by seed; None: a run older than the field). `normalizer`: per key, its scale, offset and input min/max/mean/std.
+    `precision`: the training step's arithmetic, "bf16" (autocast: training.amp, `auto` resolved on the
+    training device) or "fp32"; None: a run older than the field.
     """
 
     tasks: list
@@ -59,6 +62,7 @@ class RunManifest:
     image_size: list
     seed: int
     arrangers: list | None = None
+    precision: str | None = None
     schema_version: int = SCHEMA_VERSION
 
 

@@ -186,16 +186,21 @@ class PolicyTrialRunner:
                                should_stop=stop if self.stop_key else None)
 
 
+def home_and_arrange(env, case: int, label: str, keys: str = "press the stop key to end the trial early") -> None:
+    """Before a trial (or a deploy.py episode) on `case`: the arm goes home (where a home pose is configured),
+    then, where the scene asks for it (hardware), the person arranging the case confirms; `label` names
+    the trial, `keys` says what can be pressed while it runs."""
+    env.home()
+    prompt = env.scene.prompt(case)
+    if prompt:
+        input(f"\n{label}: {prompt}, then press Enter to start the robot ({keys}) ")
+
+
 def arrange_each_case(env) -> Callable[[TrialSpec], None]:
-    """Before each trial: the arm goes home (where a home pose is configured), then, where the scene
-    asks for it (hardware), the person arranging the case confirms."""
+    """Before each trial: the arm goes home, the case is arranged (`home_and_arrange`)."""
 
     def ready(spec: TrialSpec) -> None:
-        env.home()
-        prompt = env.scene.prompt(spec.key.case)
-        if prompt:
-            input(f"\n{spec.key}: {prompt}, then press Enter to start the robot "
-                  "(press the stop key to end the trial early) ")
+        home_and_arrange(env, spec.key.case, str(spec.key))
     return ready
 
 
@@ -277,26 +282,42 @@ class EvalRealConfig:
 @dataclass
 class EvalPolicyConfig:
     """eval_real.yaml's `policy.*`: the EMA weights (else the raw ones), the sampler (ddim | ddpm |
-    dpmsolver++ | unipc) and its steps, the precision (bf16: weights in bfloat16, fast on CPUs with
-    AMX; bench/inference.py --precision bf16), torch.compile (the same actions, faster after a
-    compile of 20-40 s per process and checkpoint at paper size; bench/inference.py --compile) and the device."""
+    dpmsolver++ | unipc) and its steps, the precision (fp32 | bf16 | auto; bf16: weights in bfloat16, fast
+    on GPUs and on CPUs with AMX or AVX512-BF16, 1.7x slower than fp32 where it is emulated (an AVX2-only
+    CPU); auto: bf16 where it is native, else fp32; bench/inference.py --precision), torch.compile (the
+    same actions, faster after a compile of 20-40 s per checkpoint at paper size, loaded from
+    diffusion_framework.common.hardware's on-disk cache by later processes; bench/inference.py --compile)
+    and the device (auto: cuda if there is a GPU, else cpu). The log states what `auto` chose."""
 
     use_ema: bool = True
     scheduler: str = "ddim"
     num_inference_steps: int = 10
+    # fp32 until a learning comparison shows bf16 inference loses nothing where auto would pick it (issue 28)
     precision: str = "fp32"
     compile: bool = False
-    device: str = "cpu"
+    device: str = "auto"
+
+    def __post_init__(self) -> None:
+        from diffusion_framework.common.checks import fail
+        from diffusion_framework.common.hardware import PRECISIONS
+
+        if self.precision not in PRECISIONS:
+            fail("precision", self.precision, " or ".join(PRECISIONS))
 
 
 def load_for_eval(path: str, pcfg: DictConfig) -> tuple[Any, DictConfig]:
     """The policy of checkpoint `path` with eval_real.yaml's `policy.*` (weights, sampler, precision,
-    compile, device)."""
+    compile, device), `auto` resolved on this machine (and logged)."""
+    from diffusion_framework.common.hardware import resolve_device, resolve_precision
     from diffusion_framework.policy.loading import load_policy
 
-    policy, policy_cfg = load_policy(path, use_ema=bool(pcfg.use_ema), device=str(pcfg.device))
+    device = resolve_device(str(pcfg.device), key="policy.device")
+    precision = resolve_precision(str(pcfg.precision), device, key="policy.precision")
+    log.info("policy %s on %s (policy.device=%s) in %s (policy.precision=%s)%s", path, device, pcfg.device,
+             precision, pcfg.precision, ", torch.compile'd" if pcfg.compile else "")
+    policy, policy_cfg = load_policy(path, use_ema=bool(pcfg.use_ema), device=str(device))
     policy.set_noise_scheduler(str(pcfg.scheduler), int(pcfg.num_inference_steps))
-    policy.set_precision(str(pcfg.precision))
+    policy.set_precision(precision)
     if pcfg.compile:
         policy.compile_for_inference()
     return policy, policy_cfg

@@ -18,12 +18,13 @@ import select
 import sys
 import time
 from dataclasses import dataclass, replace
-from typing import Any, Callable, Mapping, Optional
+from typing import Any, Callable, Mapping, Optional, Sequence
 
 import numpy as np
 import torch
 
 from diffusion_framework.data.obs import raw_obs_to_policy_obs
+from diffusion_framework.env.recorder import TickSink
 from diffusion_framework.eval.recording import CameraVideos, TrialRecorder
 from diffusion_framework.eval.sweep import RolloutResult
 
@@ -126,9 +127,17 @@ def action_timestamps(obs_time: float, n_actions: int, control_period: float, la
 
 def run_rollout(env, policy, shape_meta: Mapping[str, Any], case: int, cfg: RolloutConfig, *,
                 seed: int, record_dir: str | None = None, episode_meta: Mapping[str, Any] | None = None,
-                should_stop: Callable[[], bool] | None = None) -> RolloutResult:
+                should_stop: Callable[[], bool] | None = None, sinks: Sequence[TickSink] = (),
+                on_chunk: Callable[[float, np.ndarray, np.ndarray, Any], None] | None = None,
+                pause: Callable[[], None] | None = None) -> RolloutResult:
     """Run one trial of ``policy`` on ``env`` from ``case``; record it into ``record_dir``. The summary
-    carries ``episode_meta``'s ``arranger`` (who set the trial's scene) where it names one."""
+    carries ``episode_meta``'s ``arranger`` (who set the trial's scene) where it names one.
+
+    For deploy.py (none of them is used by evaluation): ``sinks`` get the episode's ticks beside the
+    env's own (when ``cfg.episodes_path`` records it); ``on_chunk(obs_time, stamps, actions, submitted)``
+    sees each chunk once it is handed to the env; ``pause()``, called before each observation, returns
+    when the rollout may go on (it holds the arm meanwhile), and the time it took is not counted
+    against the time limit."""
     if cfg.time_limit_s is None:
         raise ValueError("run_rollout: the RolloutConfig has no time limit (RolloutConfig.for_trials gives the task's)")
     generator = torch.Generator(device=policy.device).manual_seed(int(seed))
@@ -137,11 +146,16 @@ def run_rollout(env, policy, shape_meta: Mapping[str, Any], case: int, cfg: Roll
     videos = CameraVideos(record_dir, fps=1.0 / dt) if record_dir and cfg.episodes_path else None
     env.reset(case, seed=int(seed))
     if cfg.episodes_path:
-        env.start_episode({"case": int(case), **dict(episode_meta or {})}, sinks=[videos] if videos else [])
+        env.start_episode({"case": int(case), **dict(episode_meta or {})},
+                          sinks=[*([videos] if videos else []), *sinks])
     t_start = env.clock.now()
     inference_s: list[float] = []
     end = "time_limit"
     while True:
+        if pause is not None:
+            paused_at = env.clock.now()
+            pause()
+            t_start += env.clock.now() - paused_at
         obs = env.get_obs(policy.n_obs_steps)
         success = _success(env)
         if success:
@@ -164,6 +178,8 @@ def run_rollout(env, policy, shape_meta: Mapping[str, Any], case: int, cfg: Roll
         submitted = env.submit_actions(actions, stamps)
         if recorder is not None:
             recorder.add_step(obs_time, stamps, actions, submitted)
+        if on_chunk is not None:
+            on_chunk(obs_time, stamps, actions, submitted)
         env.run_until(cfg.next_observation(stamps, submitted.kept, env.clock.now(), dt))
     env.cancel_actions()
     arranged = {"arranger": str(episode_meta["arranger"])} if episode_meta and "arranger" in episode_meta else {}

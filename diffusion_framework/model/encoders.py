@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Optional
 
 import torch
 from torch import nn
@@ -23,6 +25,39 @@ IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 BACKBONES = ("resnet18", "resnet34", "fpn_resnet34")
 POOLS = ("avg", "spatial_softmax")
+
+
+@dataclass
+class ResNetEncoderConfig:
+    """encoder=resnet18|resnet34 (conf/encoder/): an `ObsEncoder`'s arguments, less the `shape_meta` and
+    `image_size` the policy adds (`_partial_`). One backbone per camera unless `share_rgb_model`;
+    `crop_ratio`: random crop in training, centre crop in eval (96 -> 84); `feature_dim`: project each
+    camera's features to this size (null: none); `pool`: avg | spatial_softmax (`num_keypoints` per
+    camera); `stem_maxpool: false` halves the trunk's stride and `stages` (1-4) is how many ResNet
+    stages it keeps (small images keep a map with extent). `pretrained_path`: a local torchvision
+    ImageNet state dict (.pth), never downloaded."""
+
+    _target_: str = "diffusion_framework.model.encoders.ObsEncoder"
+    _partial_: bool = True
+    backbone: str = "resnet18"
+    pretrained_path: Optional[str] = None
+    share_rgb_model: bool = False
+    crop_ratio: float = 0.875
+    imagenet_norm: bool = True
+    feature_dim: Optional[int] = None
+    pool: str = "avg"
+    num_keypoints: int = 32
+    stem_maxpool: bool = True
+    stages: int = 4
+
+
+@dataclass
+class FPNEncoderConfig(ResNetEncoderConfig):
+    """encoder=fpn_resnet34: a ResNet34 per camera whose C2-C5 maps feed a Feature Pyramid Network of
+    `fpn_channels` channels; its levels are pooled and fused into one embedding."""
+
+    backbone: str = "fpn_resnet34"
+    fpn_channels: int = 128
 
 
 def group_norm(num_channels: int) -> nn.GroupNorm:

@@ -7,9 +7,10 @@ when the config is composed, and so is a value out of range (`configs.validate` 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, List, Optional
+from typing import Any, List, Optional, Union
 
 from diffusion_framework.common.checks import COUNT, COUNT_OR_NULL, FRACTION, INDEX, POSITIVE_OR_NULL, check, fail
+from diffusion_framework.common.hardware import amp_setting
 
 
 @dataclass
@@ -22,8 +23,11 @@ class TrainingConfig:
     stop_after_epoch: Optional[int] = None  # end this invocation early (time-boxed jobs); resume later
     lr_scheduler: str = "cosine"
     grad_clip_norm: Optional[float] = 1.0  # null: no clipping
-    # bf16 autocast on the training device; on a CPU only with AMX/AVX512-BF16 (bench/train_step.py)
-    amp: bool = False
+    # bf16 autocast on the training device: true | false | auto (bf16 where the device has it natively: a GPU
+    # with bf16, a CPU with AMX/AVX512-BF16; else fp32). Emulated bf16 is slow (an AVX2-only CPU: 9x,
+    # bench/train_step.py); the log and manifest.json say what was used. The default stays false until a
+    # learning comparison of bf16 against fp32 training shows auto loses nothing (issue 28)
+    amp: Union[bool, str] = False
     # the encoder's image convolutions in NHWC layout (GPUs' tensor cores; same results)
     channels_last: bool = False
     # torch.compile the training step's loss and its backward (same results; compiles at start)
@@ -45,6 +49,10 @@ class TrainingConfig:
         check(self, INDEX, "val_mse_batches")
         if not all(step >= 1 for step in self.checkpoint_steps):
             fail("checkpoint_steps", self.checkpoint_steps, "gradient steps >= 1")
+        try:
+            amp_setting(self.amp)
+        except ValueError:
+            fail("amp", self.amp, "true, false or auto")
 
 
 @dataclass

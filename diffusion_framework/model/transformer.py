@@ -2,6 +2,8 @@
 and to the observation tokens."""
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -55,6 +57,24 @@ class Decoder(nn.Module):
         for layer in self.layers:
             x = layer(x, memory, self_allowed, memory_allowed)
         return x
+
+
+@dataclass
+class TransformerDenoiserConfig:
+    """denoiser=transformer (conf/denoiser/transformer.yaml): a `TransformerDenoiser`'s arguments, less the
+    `input_dim`, `cond_dim`, `horizon` and `n_obs_steps` the policy adds (`_partial_`). `width` must divide
+    by `n_heads`; `n_cond_layers`: 0, an MLP over the condition tokens, >0 a transformer encoder;
+    `causal`: action tokens attend causally."""
+
+    _target_: str = "diffusion_framework.model.transformer.TransformerDenoiser"
+    _partial_: bool = True
+    n_layers: int = 8
+    n_heads: int = 4
+    width: int = 256
+    n_cond_layers: int = 0
+    p_drop_emb: float = 0.0
+    p_drop_attn: float = 0.3
+    causal: bool = True
 
 
 class TransformerDenoiser(nn.Module):

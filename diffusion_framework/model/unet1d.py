@@ -7,6 +7,8 @@ chunk (`prepare_condition`) rather than once per sampling step.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
+from typing import List
 
 import torch
 import torch.nn.functional as F
@@ -101,6 +103,20 @@ class FiLMResBlock(nn.Module):
         scale, bias = film.unsqueeze(-1).chunk(2, dim=1)
         h = self.block1(x) * (1 + scale) + bias
         return self.block2(h) + self.skip(x)
+
+
+@dataclass
+class ConditionalUnet1DConfig:
+    """denoiser=unet (conf/denoiser/unet.yaml): a `ConditionalUnet1D`'s arguments, less the `input_dim`,
+    `cond_dim`, `horizon` and `n_obs_steps` the policy adds (`_partial_`). `down_dims`: the channels of
+    each level (the horizon must divide by 2**(levels-1)); `n_groups`: GroupNorm groups (dividing each)."""
+
+    _target_: str = "diffusion_framework.model.unet1d.ConditionalUnet1D"
+    _partial_: bool = True
+    down_dims: List[int] = field(default_factory=lambda: [256, 512, 1024])
+    step_embed_dim: int = 128
+    kernel_size: int = 5
+    n_groups: int = 8
 
 
 class ConditionalUnet1D(nn.Module):

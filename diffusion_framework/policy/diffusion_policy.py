@@ -243,11 +243,15 @@ class DiffusionPolicy(nn.Module):
 
     def set_precision(self, precision: str) -> None:
         """The arithmetic of `predict_action`: "fp32", or "bf16" (the encoder's and denoiser's weights
-        stored in bfloat16 and run under autocast; the normaliser and the sampler stay fp32). For
+        stored in bfloat16 and run under autocast; the normaliser and the sampler stay fp32), or "auto"
+        (bf16 where this policy's device has it natively, else fp32: common/hardware.py). For
         inference only, and one way: a bf16 policy is not trained further. Fast only on CPUs with
         AMX or AVX512-BF16 and on GPUs (bench/inference.py --precision bf16)."""
-        if precision not in ("fp32", "bf16"):
-            raise ValueError(f"policy precision={precision!r}; expected 'fp32' or 'bf16'")
+        if precision not in ("fp32", "bf16", "auto"):
+            raise ValueError(f"policy precision={precision!r}; expected 'fp32', 'bf16' or 'auto'")
+        if precision == "auto":
+            from diffusion_framework.common.hardware import native_bf16
+            precision = "bf16" if native_bf16(self.device) else "fp32"
         if self.compiled and precision != self.precision:
             raise ValueError("this policy is compiled with its weights in it; set the precision before compiling")
         if self.precision == "bf16" and precision == "fp32":
@@ -263,7 +267,11 @@ class DiffusionPolicy(nn.Module):
         on a CPU). The same actions within float tolerance. The first call compiles (20-40 s at paper
         size on a 2-core CPU), and a new batch size compiles again. The weights must not change
         afterwards: compile last, after loading and `set_precision` (eval_real.py policy.compile=true;
-        bench/inference.py --compile). The state dict keeps its keys."""
+        bench/inference.py --compile). The state dict keeps its keys. The compiled C++ kernels are kept on disk
+        (common/hardware.py use_compile_cache), so a later process compiles faster (the graphs themselves
+        are compiled again: inductor caches no frozen graph holding oneDNN-packed weights)."""
+        from diffusion_framework.common.hardware import use_compile_cache
+        use_compile_cache()
         self.encoder.forward = compiled_frozen(self.encoder.forward)
         self.denoiser.denoise = compiled_frozen(self.denoiser.denoise)
         self.compiled = True
