@@ -32,9 +32,10 @@ def test_cpu_small_is_the_demo_recipe_for_any_architecture():
     assert small.training == demo.training and small.optimizer.lr == demo.optimizer.lr
 
 
-def test_cpu_long_preset_is_the_demo_recipe_with_ten_times_the_steps():
+def test_cpu_long_preset_is_the_demo_recipe_on_a_five_times_longer_schedule_with_warmup():
     demo, long = compose_train(["experiment=cpu_demo"]), compose_train(["experiment=cpu_long"])
-    assert long.training.max_steps == 20000 == 10 * demo.training.max_steps
+    assert long.training.max_steps == 10000 == 5 * demo.training.max_steps
+    assert long.optimizer.lr_warmup_steps == 500 > demo.optimizer.lr_warmup_steps
     assert long.encoder == demo.encoder and long.denoiser == demo.denoiser and long.policy == demo.policy
 
 
