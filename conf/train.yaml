@@ -3,7 +3,7 @@
 #   python train.py -m encoder=resnet18,resnet34,fpn_resnet34 denoiser=unet,transformer
 #   python train.py experiment=table1_ablation
 #   python train.py 'task=[pick_place,block_pick]'                 # multi-task: buffers combined
-#   python train.py task=block_pick training.init_from=<run>/checkpoints/epoch=0650.ckpt
+#   python train.py task=block_pick 'training.init_from="<run>/checkpoints/epoch=0650.ckpt"'   # quoted: the name has an =
 #   python train.py training.resume=true hydra.run.dir=<existing run dir>
 defaults:
   # train.yaml's own settings (the windows n_obs_steps / horizon / n_action_steps, seed, policy, logging),
