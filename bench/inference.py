@@ -25,9 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shutil
 import sys
-import tempfile
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -35,7 +33,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from bench import baseline  # noqa: E402
+from bench import baseline, compile_cache  # noqa: E402
 from bench.policy_common import (IMAGE_SIZE, N_OBS_STEPS, TABLE1, arch_name, compose_arch,  # noqa: E402
                                  fit_synthetic_normalizer, profile_parts, synthetic_batch)
 from diffusion_framework.policy.parts import make_policy  # noqa: E402
@@ -73,50 +71,17 @@ def policy_and_obs(encoder: str, denoiser: str, kind: str, steps: int, precision
 def first_call(encoder: str, denoiser: str, kind: str, steps: int, precision: str = "fp32", demo: bool = False) -> dict:
     """Seconds of a compiled policy's first predict_action (the compile, from TORCHINDUCTOR_CACHE_DIR's
     caches where they hold it); run in a fresh process (--compile-cache)."""
-    import resource
-
-    from torch._dynamo.utils import counters
-
-    def cpu_now() -> float:  # this process's and its finished children's (the C++ compiler's) CPU seconds
-        children = resource.getrusage(resource.RUSAGE_CHILDREN)
-        return time.process_time() + children.ru_utime + children.ru_stime
-
     policy, obs = policy_and_obs(encoder, denoiser, kind, steps, precision, compile=True, demo=demo)
-    start, cpu = time.perf_counter(), cpu_now()
-    policy.predict_action(obs)
-    wall_s, cpu_s = time.perf_counter() - start, cpu_now() - cpu
-    caches = {f"{group}_{event}": n for group in ("inductor", "aot_autograd")
-              for event, n in counters[group].items() if "cache" in event}
-    return {"first_call_s": round(wall_s, 2), "first_call_cpu_s": round(cpu_s, 2), "caches": caches}
+    return compile_cache.timed_first_call(lambda: policy.predict_action(obs))
 
 
-def compile_cache(encoder: str, denoiser: str, kind: str, steps: int, threads: int, precision: str = "fp32",
+def cold_and_warm(encoder: str, denoiser: str, kind: str, steps: int, threads: int, precision: str = "fp32",
                   demo: bool = False, root: str | None = None) -> dict:
     """The first compiled call in a process with an empty compile cache (cold) and in the next one (warm)."""
     kwargs = dict(encoder=encoder, denoiser=denoiser, kind=kind, steps=steps, precision=precision, demo=demo)
-    cache = tempfile.mkdtemp(prefix="inductor_cache_", dir=root)
-    # what the two processes inherit: the cache, and as many compile workers as threads (in-process for 1,
-    # so that the CPU seconds count the whole compile)
-    env = {"TORCHINDUCTOR_CACHE_DIR": cache,
-           "TORCHINDUCTOR_COMPILE_THREADS": os.environ.get("TORCHINDUCTOR_COMPILE_THREADS", str(threads))}
-    before = {k: os.environ.get(k) for k in env}
-    os.environ.update(env)
-    try:
-        cold, warm = (baseline.call(baseline.REPO, "bench.inference", "first_call", kwargs, threads) for _ in range(2))
-    finally:
-        for k, v in before.items():
-            if v is None:
-                del os.environ[k]
-            else:
-                os.environ[k] = v
-        shutil.rmtree(cache, ignore_errors=True)
     return {"bench": "inference_compile_cache", "arch": arch_name(encoder, denoiser), "sampler": f"{kind}-{steps}",
-            "size": "cpu_demo" if demo else "paper", "precision": precision, "threads": threads,
-            "cold_first_call_s": cold["first_call_s"], "warm_first_call_s": warm["first_call_s"],
-            "ratio": round(cold["first_call_s"] / warm["first_call_s"], 2),
-            # CPU seconds (the process and its C++ compiles), robust to other load; the caches' hits and misses
-            "cold_cpu_s": cold["first_call_cpu_s"], "warm_cpu_s": warm["first_call_cpu_s"],
-            "cold_caches": cold["caches"], "warm_caches": warm["caches"]}
+            "size": "cpu_demo" if demo else "paper", "precision": precision,
+            **compile_cache.cold_and_warm("bench.inference", "first_call", kwargs, threads, root)}
 
 
 def measure(encoder: str, denoiser: str, kind: str, steps: int, calls: int, precision: str = "fp32",
@@ -188,7 +153,7 @@ def main() -> None:
         for encoder, denoiser in archs:
             for kind, steps in samplers:
                 for precision in precisions:
-                    print(json.dumps(compile_cache(encoder, denoiser, kind, steps, args.threads, precision, args.demo,
+                    print(json.dumps(cold_and_warm(encoder, denoiser, kind, steps, args.threads, precision, args.demo,
                                                    args.cache_dir)), flush=True)
         return
     variants = {f"{p}{'+compile' if c == 'on' else ''}": {"precision": p, "compile": c == "on"}

@@ -8,6 +8,7 @@
     python bench/train_step.py --profile                       # milliseconds per part of one step
     python bench/train_step.py --distributed [--demo]          # 1 and 2 training processes (gloo), as a ratio
     python bench/train_step.py --device cuda --compare training.amp=true  # every side on a GPU (the GPU fast path)
+    python bench/train_step.py --compile-cache [--demo]        # training.compile's first step cold and warm
 
 Batch 32, two 96x96 cameras with an 84x84 crop, horizon 16, n_obs_steps 2, the default (paper-size)
 encoder and denoiser configs; --demo: 32x32 cameras, one frame, experiment=cpu_demo. A step is the
@@ -18,6 +19,8 @@ the same global batch over 1 and 2 processes (gloo, as under torchrun: each its 
 and --threads // N threads, DistributedDataParallel averaging the gradients). One JSON object per
 line; the last lines put the alternatives side by side as ratios. --device puts every side's
 training on that device (each step ends in the loss's `.item()`, so a GPU step is timed to its end).
+--compile-cache: the first step with training.compile=true (the compile) in a fresh process with an empty
+compile cache, then in a second one with the cache the first left (bench/compile_cache.py).
 """
 from __future__ import annotations
 
@@ -34,7 +37,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from bench import baseline  # noqa: E402
+from bench import baseline, compile_cache  # noqa: E402
 from bench.policy_common import (IMAGE_SIZE, N_OBS_STEPS, TABLE1, arch_name, compose_arch,  # noqa: E402
                                  fit_synthetic_normalizer, profile_parts, synthetic_batch, synthetic_loader)
 from workspaces.train_diffusion_workspace import TrainDiffusionWorkspace  # noqa: E402
@@ -78,6 +81,16 @@ def measure(encoder: str, denoiser: str, batch_size: int, steps: int, extra: lis
     return {"bench": "train_step", "arch": arch_name(encoder, denoiser), "overrides": list(extra), "batch": batch_size,
             "median_step_s": round(step_s, 3), "samples_per_s": round(batch_size / step_s, 2),
             "params_m": round(n_params / 1e6, 2), "threads": torch.get_num_threads(), "steps": steps}
+
+
+def first_step(encoder: str, denoiser: str, batch_size: int, extra: list[str] = (), image_size: int = IMAGE_SIZE,
+               n_obs_steps: int = N_OBS_STEPS) -> dict:
+    """Seconds of the first training step with training.compile=true (the compile, from
+    TORCHINDUCTOR_CACHE_DIR's caches where they hold it); run in a fresh process (--compile-cache)."""
+    with tempfile.TemporaryDirectory() as out:
+        ws = workspace(encoder, denoiser, out, [*extra, "training.compile=true"], image_size, n_obs_steps)
+        batch = synthetic_batch(batch_size, image_size=image_size, n_obs_steps=ws.cfg.n_obs_steps)
+        return compile_cache.timed_first_call(lambda: ws.train_step(batch))
 
 
 def profile(encoder: str, denoiser: str, batch_size: int, steps: int, extra: list[str] = (),
@@ -153,6 +166,10 @@ def main() -> None:
     parser.add_argument("--device", default="cpu", help="training.device of every side: cpu, cuda, cuda:1, ...")
     parser.add_argument("--distributed", action="store_true",
                         help="1 and 2 training processes (gloo) on the same global batch, alternately")
+    parser.add_argument("--compile-cache", action="store_true",
+                        help="training.compile's first step cold (empty compile cache) and warm (a second process)")
+    parser.add_argument("--cache-dir", default=None,
+                        help="--compile-cache: make its (temporary, emptied) cache directories here")
     args = parser.parse_args()
     if args.distributed and (args.threads < 2 or args.batch % 2):
         parser.error(f"--distributed: --threads={args.threads} and --batch={args.batch} are shared by 2 processes; "
@@ -172,6 +189,12 @@ def main() -> None:
     for encoder, denoiser in archs:
         kwargs = dict(encoder=encoder, denoiser=denoiser, batch_size=args.batch, steps=args.steps, **setting)
         label = arch_name(encoder, denoiser) + (" cpu_demo" if args.demo else "")
+        if args.compile_cache:
+            first = {k: v for k, v in kwargs.items() if k != "steps"}
+            print(json.dumps({"bench": "train_step_compile_cache", "arch": label, "batch": args.batch,
+                              **compile_cache.cold_and_warm("bench.train_step", "first_step", first, args.threads,
+                                                            args.cache_dir)}), flush=True)
+            continue
         if args.profile:
             print(json.dumps(profile(**kwargs)), flush=True)
             continue
