@@ -6,8 +6,8 @@ key before anything runs. Call `register_configs()` before composing (the entry 
 helpers do); the yaml files name the schemas as `/schema/<group>/<name>@_here_`. Every group is typed
 (a polymorphic one, encoder or denoiser, by one schema per option), and so is each entry point's top level
 (`main`), so a key an experiment preset (`@package _global_`) misspells fails where it lands. The settings
-of the entry points (train.yaml's blocks, the main configs' own keys: `VALIDATED`) are range-checked by
-`validate` too, which `compose_config` and each entry point's main run first.
+of the entry points (train.yaml's and eval_real.yaml's blocks, the main configs' own keys: `VALIDATED`) are
+range-checked by `validate` too, which `compose_config` and each entry point's main run first.
 """
 from __future__ import annotations
 
@@ -71,7 +71,7 @@ SCHEMAS = {
     # the entry points' own keys: train.yaml's (beside its groups and blocks), collect.yaml's, ...
     "main": {"train": TrainConfig, "collect": CollectConfig, "eval_real": EvalRealConfig, "deploy": DeployConfig},
 }
-VALIDATED = (*SCHEMAS["train"].values(), *SCHEMAS["main"].values())
+VALIDATED = (*SCHEMAS["train"].values(), *SCHEMAS["eval"].values(), *SCHEMAS["main"].values())
 _UNSET = object()
 
 

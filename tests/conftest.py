@@ -1,10 +1,13 @@
-"""Test-wide settings: headless MuJoCo, one torch thread, wandb offline, fixed seeds."""
+"""Test-wide settings: headless MuJoCo, one torch thread, wandb offline, fixed seeds, torch.compile's cache
+in a temporary folder (not the user's ~/.cache/diffusion_framework/inductor)."""
 import os
+import tempfile
 
 os.environ.setdefault("MUJOCO_GL", "osmesa")
 os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
 os.environ.setdefault("WANDB_MODE", "offline")
 os.environ.setdefault("HYDRA_FULL_ERROR", "1")
+os.environ.setdefault("TORCHINDUCTOR_CACHE_DIR", tempfile.mkdtemp(prefix="diffusion_framework_test_inductor_"))
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402

@@ -2,6 +2,7 @@
 import csv
 import json
 import os
+import sqlite3
 import subprocess
 import sys
 
@@ -352,8 +353,8 @@ def test_tiny_sweep_on_sim_writes_report_tables_plot_and_best(tiny_run, tmp_path
     real_make_env = factory.make_env
     monkeypatch.setattr(factory, "make_env", spy_make_env)
     eval_dir = str(tmp_path / "eval")
-    cfg = _compose_eval(eval_overrides(tiny_run, eval_dir, **{"rollout.latency_s": 0.05, "heldout_trials": 1,
-                                                             "case_seed": 1}))
+    settings = {"rollout.latency_s": 0.05, "heldout_trials": 1, "case_seed": 1}
+    cfg = _compose_eval(eval_overrides(tiny_run, eval_dir, **settings))
     summary = evaluate(cfg)
     names = ["epoch=0001", "epoch=0002"]
     assert [c["checkpoint"] for c in summary["checkpoints"]] == names
@@ -403,8 +404,12 @@ def test_tiny_sweep_on_sim_writes_report_tables_plot_and_best(tiny_run, tmp_path
         assert (meta["case"], meta["trial"], meta["operator"]) == (1, 0, "policy:epoch=0001")
         assert len(rb.get_episode(info["episode"], keys=["action"])["action"]) == info["executed"]
 
-    # Running the same command again resumes: nothing is re-run, the results are the same.
-    again = evaluate(cfg)
+    # Running the same command again resumes: nothing is re-run, the results are the same. The protocol
+    # records what `auto` chose, so naming the device it chose is the same protocol.
+    with sqlite3.connect(os.path.join(eval_dir, "votes.sqlite")) as db:
+        [(stored,)] = db.execute("SELECT value FROM meta WHERE key = 'policy'").fetchall()
+    assert json.loads(stored)["device"] == "cpu" and json.loads(stored)["precision"] in ("fp32", "bf16")
+    again = evaluate(_compose_eval(eval_overrides(tiny_run, eval_dir, **settings, **{"policy.device": "cpu"})))
     assert again["checkpoints"] == summary["checkpoints"] and again["best_heldout"] == summary["best_heldout"]
     with ReplayBuffer.open(os.path.join(eval_dir, "rollouts.zarr")) as rb:
         assert rb.n_episodes == 10

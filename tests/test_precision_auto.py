@@ -104,6 +104,9 @@ def test_a_bad_training_amp_is_refused_naming_the_key(value):
 def test_a_bad_eval_precision_is_refused_naming_the_key(tmp_path):
     with pytest.raises(ValueError, match=r"precision='fp16': expected fp32 or bf16 or auto"):
         EvalPolicyConfig(precision="fp16")
+    for entry in ("eval_real", "deploy"):  # at compose time, before a checkpoint is read or the arm moves
+        with pytest.raises(ConfigCompositionException, match=r"policy\.precision='fp16': expected"):
+            compose_config(entry, [f"run_dir={tmp_path}", "policy.precision=fp16"])
     with pytest.raises(ValueError, match=r"policy\.precision='fp16'"):
         load_for_eval(str(tmp_path / "never_read.ckpt"), _pcfg(precision="fp16"))
     with pytest.raises(ValueError, match=r"policy\.device=cuda:3: this machine has"):

@@ -43,7 +43,8 @@ from diffusion_framework.common.manifest import policy_file_path
 from diffusion_framework.data.contract import ACTION_DIM
 from diffusion_framework.env.collection import _InterruptBetweenTicks
 from diffusion_framework.env.recorder import EpisodeWriter, Tick
-from diffusion_framework.eval.evaluate import eval_task, home_and_arrange, load_for_eval, rollout_config, trial_arranger
+from diffusion_framework.eval.evaluate import (eval_task, home_and_arrange, load_for_eval, resolve_policy_settings,
+                                               rollout_config, trial_arranger)
 from diffusion_framework.eval.rollout import StopKey, run_rollout
 from diffusion_framework.eval.sweep import trial_seed
 
@@ -133,12 +134,14 @@ def checkpoint_meta(path: str, pcfg) -> dict[str, Any]:
     """What each episode records about the policy: the checkpoint (links resolved), its sha256, and the
     file the weights were read from (the policy file beside a .ckpt for the EMA weights)."""
     real = os.path.realpath(path)
+    resolved = resolve_policy_settings(pcfg)
     weights = real if not pcfg.use_ema else os.path.realpath(policy_file_path(path))
     meta = {"checkpoint_path": real, "checkpoint_sha256": file_sha256(real)}
     if weights != real:
         meta.update(weights_path=weights, weights_sha256=file_sha256(weights))
     meta["policy_settings"] = {"use_ema": bool(pcfg.use_ema), "scheduler": str(pcfg.scheduler),
-                               "num_inference_steps": int(pcfg.num_inference_steps), "precision": str(pcfg.precision)}
+                               "num_inference_steps": int(pcfg.num_inference_steps),
+                               **{k: resolved[k] for k in ("precision", "device")}}
     return meta
 
 

@@ -305,17 +305,27 @@ class EvalPolicyConfig:
             fail("precision", self.precision, " or ".join(PRECISIONS))
 
 
-def load_for_eval(path: str, pcfg: DictConfig) -> tuple[Any, DictConfig]:
-    """The policy of checkpoint `path` with eval_real.yaml's `policy.*` (weights, sampler, precision,
-    compile, device), `auto` resolved on this machine (and logged)."""
+def resolve_policy_settings(pcfg: DictConfig) -> dict[str, Any]:
+    """eval_real.yaml's `policy.*` with `device` and `precision` as this machine resolves them (`auto`
+    -> what it chose): what a vote store's protocol, the report and a deployed episode record, so an
+    evaluation started with policy.device=cpu resumes under auto on the same CPU. Idempotent."""
     from diffusion_framework.common.hardware import resolve_device, resolve_precision
-    from diffusion_framework.policy.loading import load_policy
 
     device = resolve_device(str(pcfg.device), key="policy.device")
     precision = resolve_precision(str(pcfg.precision), device, key="policy.precision")
+    return {**_plain(pcfg), "device": str(device), "precision": precision}
+
+
+def load_for_eval(path: str, pcfg: DictConfig) -> tuple[Any, DictConfig]:
+    """The policy of checkpoint `path` with eval_real.yaml's `policy.*` (weights, sampler, precision,
+    compile, device), `auto` resolved on this machine (and logged)."""
+    from diffusion_framework.policy.loading import load_policy
+
+    settings = resolve_policy_settings(pcfg)
+    device, precision = settings["device"], settings["precision"]
     log.info("policy %s on %s (policy.device=%s) in %s (policy.precision=%s)%s", path, device, pcfg.device,
              precision, pcfg.precision, ", torch.compile'd" if pcfg.compile else "")
-    policy, policy_cfg = load_policy(path, use_ema=bool(pcfg.use_ema), device=str(device))
+    policy, policy_cfg = load_policy(path, use_ema=bool(pcfg.use_ema), device=device)
     policy.set_noise_scheduler(str(pcfg.scheduler), int(pcfg.num_inference_steps))
     policy.set_precision(precision)
     if pcfg.compile:
@@ -341,6 +351,7 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     train_cfg = read_policy_config(policy_file_path(checkpoints[0].path))
     task_cfg, layouts = eval_task(train_cfg.task, cfg.case_seed)
     pcfg = cfg.policy
+    policy_settings = resolve_policy_settings(pcfg)  # the protocol records what ran, not `auto`
     ballot = make_ballot(_plain(cfg.ballot), evaluators)
     workers = workers_of(cfg, ballot)
     episodes_path = os.path.join(eval_dir, "rollouts.zarr")
@@ -355,7 +366,7 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
         if bad:
             raise ValueError(f"cases={cases}: {bad} not in 0..{task.n_cases - 1} (task {task.name})")
         rollout = rollout_config(cfg.rollout, task.time_limit_s, episodes_path, simulated=env.scene.simulated)
-        protocol = {"seed": int(cfg.seed), "ballot": ballot_protocol(_plain(cfg.ballot)), "policy": _plain(pcfg),
+        protocol = {"seed": int(cfg.seed), "ballot": ballot_protocol(_plain(cfg.ballot)), "policy": policy_settings,
                     "time_limit_s": rollout.time_limit_s, "latency_s": rollout.latency_s,
                     **optional_timing(rollout),
                     "env": _plain(cfg.env),
@@ -379,7 +390,7 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     info = EvalInfo(run_dir=str(cfg.run_dir), **run_description(manifest), evaluators=evaluators, ballot=ballot.name,
                     n_trials=int(cfg.n_trials), cases=cases, time_limit_s=rollout.time_limit_s,
                     policy=f"{'EMA' if pcfg.use_ema else 'raw'} weights, {pcfg.scheduler} {pcfg.num_inference_steps} "
-                           f"steps, {pcfg.precision}", heldout_trials=heldout_trials, layouts=layouts,
+                           f"steps, {policy_settings['precision']} on {policy_settings['device']}", heldout_trials=heldout_trials, layouts=layouts,
                     operator_evaluators=judges_own_data, operator_arranger=arranges_own_data)
     summary = write_report(eval_dir, table, checkpoints, info, heldout=heldout, trials=trials)
     share_evaluation(cfg.logging, eval_dir, run_dir, summary)
