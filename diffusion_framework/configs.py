@@ -19,6 +19,7 @@ from hydra.core.config_store import ConfigStore
 from hydra.errors import ConfigCompositionException
 from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
 
+from diffusion_framework.common.paths import CONF_DIR
 from diffusion_framework.env.cameras.rigs import OpenCVCameraRig, RealSenseCameraRig, SimCameraRig
 from diffusion_framework.env.collection import CollectConfig
 from diffusion_framework.env.config import RealEnvConfig, SimEnvConfig
@@ -48,8 +49,6 @@ from diffusion_framework.model.training_config import (DataLoaderConfig, Dataset
 from diffusion_framework.model.transformer import TransformerDenoiserConfig
 from diffusion_framework.model.unet1d import ConditionalUnet1DConfig
 from diffusion_framework.train_config import TrainConfig
-
-CONF_DIR = os.path.normpath(os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "conf"))
 
 SCHEMAS = {
     "env": {"sim": SimEnvConfig, "real": RealEnvConfig},

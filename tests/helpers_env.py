@@ -1,13 +1,12 @@
 """Shared helpers for the env/sim tests: config composition and small fakes for hardware."""
 from __future__ import annotations
 
-import os
 import time
 
 import numpy as np
 
 from diffusion_framework.common.clock import SimClock, WallClock
-from diffusion_framework.configs import CONF_DIR, compose_config
+from diffusion_framework.configs import compose_config
 from diffusion_framework.env import RobotEnv, TaskInfo
 from diffusion_framework.env.config import EnvSettings
 from diffusion_framework.env.robots.base import GripperPWM, Robot, RobotState, finite_command

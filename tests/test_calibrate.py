@@ -6,10 +6,12 @@ import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
+from diffusion_framework.common.paths import CONF_DIR
 from diffusion_framework.env import make_env
 from diffusion_framework.env.cameras.rigs import RealSenseCameraRig
-from diffusion_framework.env.calibrate import main, measure_latency
-from helpers_env import CONF_DIR, compose_collect
+from diffusion_framework.env.calibrate import measure_latency
+from diffusion_framework.env.calibrate.__main__ import main
+from helpers_env import compose_collect
 
 
 def _measure(robot_s: float, camera_0_s: float, camera_1_s: float):

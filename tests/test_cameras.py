@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 import pytest
 
-from diffusion_framework.env.cameras.base import crop_to_aspect_and_resize
+from diffusion_framework.common.image import crop_to_aspect_and_resize
 from diffusion_framework.env.cameras.opencv_camera import CameraError, OpenCVCamera
 from diffusion_framework.common.optional import MissingExtraError
 from diffusion_framework.env.cameras.realsense_camera import RealSenseCamera

@@ -11,7 +11,8 @@ import torch
 from hydra.errors import ConfigCompositionException
 from omegaconf import OmegaConf
 
-from diffusion_framework.configs import CONF_DIR, compose_config
+from diffusion_framework.common.paths import CONF_DIR
+from diffusion_framework.configs import compose_config
 from diffusion_framework.policy.loading import build_policy, load_policy, write_policy_file
 from diffusion_framework.policy.parts import make_policy
 from helpers_train import TINY_DENOISER

@@ -11,7 +11,8 @@ from hydra.errors import ConfigCompositionException
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
-from diffusion_framework.configs import CONF_DIR, SCHEMAS, compose_config
+from diffusion_framework.common.paths import CONF_DIR
+from diffusion_framework.configs import SCHEMAS, compose_config
 from diffusion_framework.env import make_env, make_teleop
 from diffusion_framework.env.cameras.rigs import OpenCVCameraRig, SimCameraRig
 from diffusion_framework.env.teleop.keyboard import KeyboardTeleop

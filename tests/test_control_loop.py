@@ -1,13 +1,16 @@
 """The real-time control loop: scheduling under latency (simulated and wall time), chunks handed over
 without blocking, the simulated arm's command latency, homing, the latency-faithful rollout."""
 import time
+from dataclasses import fields
 
 import numpy as np
 import pytest
 
 from diffusion_framework.data.replay_buffer import ReplayBuffer
 from diffusion_framework.env import make_env
+from diffusion_framework.env.action_queue import ActionCounts
 from diffusion_framework.env.collection import CollectionSummary, run_episode
+from diffusion_framework.env.env import EpisodeStats
 from diffusion_framework.env.homing import HomeConfig, homing_path
 from diffusion_framework.env.teleop.base import Teleop, TeleopCommand, TeleopEvent
 from diffusion_framework.eval.rollout import action_timestamps
@@ -41,13 +44,31 @@ def _collect_ten_ticks(env):
     return summary, rb
 
 
+def test_every_episode_count_reaches_the_collection_summary():
+    """Each count of EpisodeStats (each action count, each other field), summed over the episodes: none is lost."""
+    stats = EpisodeStats()
+    expected = {}
+    for n, f in enumerate(fields(ActionCounts), start=1):
+        setattr(stats.counts, f.name, n)
+        expected[f.name] = 2 * n
+    for n, f in enumerate((f for f in fields(EpisodeStats) if f.name != "counts"), start=100):
+        setattr(stats, f.name, n)
+        expected[f.name] = 2 * n
+    summary = CollectionSummary()
+    summary.add_episode(stats, 1.0, 2.0)
+    summary.add_episode(stats, 1.0, 2.0)
+    shown = summary.as_dict()
+    assert {k: shown.get(k) for k in expected} == expected
+    assert shown["control_rate_hz"] == expected["ticks"] / 2.0 and shown["wall_ticks_per_s"] == expected["ticks"] / 4.0
+
+
 @pytest.mark.parametrize("wall", [False, True], ids=["sim_time", "wall_time"])
 @pytest.mark.parametrize("latency", LATENCIES)
 def test_collection_records_every_tick_under_any_latency(latency, wall):
     env, arm, _ = make_fake_env(latency=LatencyConfig(robot_action_s=latency), wall=wall)
     with env:
         summary, rb = _collect_ten_ticks(env)
-    assert summary.saved == 1 and summary.counts.executed == 10 and summary.counts.dropped_stale == 0
+    assert summary.saved == 1 and summary.stats.counts.executed == 10 and summary.stats.counts.dropped_stale == 0
     episode = rb.get_episode(0)
     np.testing.assert_allclose(episode["action"][:, 0], 0.001 * np.arange(1, 11), atol=1e-7)
     sent, at = np.array(arm.sent_at), np.array([c[2] for c in arm.commands])

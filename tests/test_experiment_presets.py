@@ -1,7 +1,7 @@
 """Experiment presets compose the way `python train.py experiment=<name>` applies them."""
 from hydra import compose, initialize_config_dir
 
-from diffusion_framework.configs import CONF_DIR
+from diffusion_framework.common.paths import CONF_DIR
 from diffusion_framework.policy.parts import make_policy
 from helpers_train import compose_train
 

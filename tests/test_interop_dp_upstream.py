@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from diffusion_framework.data.replay_buffer import ReplayBuffer
-from diffusion_framework.env.cameras.base import crop_to_aspect_and_resize
+from diffusion_framework.common.image import crop_to_aspect_and_resize
 from helpers_data import episode_meta
 from helpers_interop import (assert_import_dp_refuses, mean_abs_error, run, smooth_frames,
                              write_dp_real_dataset, write_dp_video)

@@ -7,6 +7,7 @@ from torch import nn
 from torchvision.models import resnet18
 
 from diffusion_framework.common.checkpoint import copy_checkpoint, load_checkpoint, save_checkpoint
+from diffusion_framework.data.obs import ObsSpecError
 from diffusion_framework.model.ema import EMA
 from diffusion_framework.model.encoders import Crop, ObsEncoder, SpatialSoftmax
 from diffusion_framework.model.transformer import DecoderLayer, TransformerDenoiser
@@ -116,7 +117,7 @@ def test_encoder_rejects_wrong_image_size_and_missing_key():
         enc(bad)
     obs = obs_batch()
     del obs["camera_1"]
-    with pytest.raises(KeyError, match="camera_1"):
+    with pytest.raises(ObsSpecError, match=r"the encoder's observation lacks key\(s\) \['camera_1'\]"):
         enc(obs)
 
 

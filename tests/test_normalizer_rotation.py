@@ -10,8 +10,6 @@ from torch import nn
 
 from diffusion_framework.common.rotation import (
     matrix_to_rotvec,
-    pose9d_to_pose,
-    pose_to_pose9d,
     quat_to_rotvec,
     rot6d_to_rotvec,
     rotvec_to_matrix,
@@ -144,14 +142,9 @@ def test_unnormalised_6d_still_decodes():
     np.testing.assert_allclose(rot6d_to_rotvec(noisy), r, atol=1e-12)
 
 
-def test_pose9d_round_trip_and_shape_errors(rng):
-    pose = np.concatenate([rng.normal(size=(50, 3)), random_rotvecs(rng, 50)], axis=1).astype(np.float32)
-    p9 = pose_to_pose9d(pose)
-    assert p9.shape == (50, 9) and p9.dtype == np.float32
-    np.testing.assert_array_equal(p9[:, :3], pose[:, :3])
-    np.testing.assert_allclose(pose9d_to_pose(p9), pose, atol=1e-5)
-    with pytest.raises(ValueError, match=r"pose must have shape \(\.\.\., 6\)"):
-        pose_to_pose9d(np.zeros((2, 7)))
+def test_shape_errors_name_the_representation():
+    with pytest.raises(ValueError, match=r"rotvec must have shape \(\.\.\., 3\)"):
+        rotvec_to_rot6d(np.zeros((2, 7)))
     with pytest.raises(ValueError, match=r"rot6d must have shape"):
         rot6d_to_rotvec(torch.zeros(5))
 

@@ -43,6 +43,7 @@ def test_learning_representation_round_trip():
     x = torch.from_numpy(raw_actions(50, np.random.default_rng(1)))
     y = pose_pwm_to_learning(x)
     assert y.shape == (50, 10)
+    assert torch.equal(y[:, :3], x[:, :3]) and torch.equal(y[:, 9], x[:, 6])  # position and PWM as they were
     assert torch.allclose(learning_to_pose_pwm(y), x, atol=1e-5)
 
 

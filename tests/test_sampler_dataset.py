@@ -189,7 +189,7 @@ def test_multi_buffer_dataset(buffer_path, tmp_path, rng):
 
 def test_missing_keys_are_named(buffer_path):
     meta = {**SHAPE_META, "obs": {**SHAPE_META["obs"], "camera_2": {"type": "rgb"}}}
-    with pytest.raises(DatasetConfigError, match=r"lacks key\(s\) \['camera_2'\]"):
+    with pytest.raises(ObsSpecError, match=r"\.zarr lacks key\(s\) \['camera_2'\] that shape_meta needs"):
         EpisodeDataset(buffer_path, meta, horizon=4, n_obs_steps=2, n_action_steps=2)
 
 
@@ -217,7 +217,7 @@ def test_raw_obs_to_policy_obs_any_leading_dims(rng):
     np.testing.assert_array_equal(obs["camera_0"][1, 0, 2], raw["camera_0"][1, 0, :, :, 2].astype(np.float32) / 255)
     with pytest.raises(ObsSpecError, match=r"'camera_1' must be uint8"):
         raw_obs_to_policy_obs({**raw, "camera_1": raw["camera_1"].astype(np.float32)}, SHAPE_META)
-    with pytest.raises(ObsSpecError, match=r"needs raw key\(s\) \['robot_gripper_pwm'\]"):
+    with pytest.raises(ObsSpecError, match=r"the raw observation lacks key\(s\) \['robot_gripper_pwm'\]"):
         raw_obs_to_policy_obs({k: v for k, v in raw.items() if k != "robot_gripper_pwm"}, SHAPE_META)
     with pytest.raises(ObsSpecError, match=r"shape_meta expects \(7,\)"):
         raw_obs_to_policy_obs({**raw, "robot_gripper_pwm": np.zeros((3, 2, 2))}, SHAPE_META)

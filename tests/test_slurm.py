@@ -105,7 +105,7 @@ def test_a_local_job_runs_when_its_controller_starts_before_the_launcher_has_mad
     from omegaconf import OmegaConf
     from submitit.local import local
 
-    from diffusion_framework.configs import CONF_DIR
+    from diffusion_framework.common.paths import CONF_DIR
 
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         cfg = compose(config_name="train", return_hydra_config=True,

@@ -14,8 +14,9 @@ import pytest
 from hydra.utils import instantiate
 
 from diffusion_framework.common.optional import MissingExtraError
+from diffusion_framework.common.paths import CONF_DIR
 from diffusion_framework.common.rotation import matrix_to_rotvec, rotation_distance, rotvec_to_matrix
-from diffusion_framework.configs import CONF_DIR, compose_config
+from diffusion_framework.configs import compose_config
 from diffusion_framework.data.replay_buffer import ReplayBuffer
 from diffusion_framework.env.robots.base import GripperPWM, RobotState
 from diffusion_framework.env.teleop import quest

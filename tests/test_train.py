@@ -181,7 +181,7 @@ def test_train_py_multi_task_end_to_end(tmp_path):
 def test_table1_ablation_preset_holds_the_four_combinations():
     from hydra import compose, initialize_config_dir
 
-    from diffusion_framework.configs import CONF_DIR
+    from diffusion_framework.common.paths import CONF_DIR
 
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         cfg = compose(config_name="train", overrides=["experiment=table1_ablation"], return_hydra_config=True)

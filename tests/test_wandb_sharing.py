@@ -16,7 +16,7 @@ from hydra import compose, initialize_config_dir
 from hydra.core.hydra_config import HydraConfig
 
 from diffusion_framework.common.logging import RUN_INFO, read_run_info
-from diffusion_framework.configs import CONF_DIR
+from diffusion_framework.common.paths import CONF_DIR
 from diffusion_framework.eval.wandb_report import EvalLoggingConfig, artifact_name
 from helpers_eval import eval_overrides
 from helpers_train import make_buffer, tiny_overrides, train_workspace

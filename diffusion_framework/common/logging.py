@@ -12,7 +12,7 @@ import os
 from collections.abc import Iterable, Mapping
 from typing import Any
 
-from diffusion_framework.common.atomic import write_atomically
+from diffusion_framework.common.atomic import write_json_atomically
 
 MODES = ("offline", "online", "disabled")
 DEFAULT_PROJECT = "diffusion_framework"
@@ -57,8 +57,7 @@ class RunLogger:
             self.run_id = self.run.id
             info = {"project": project, "name": self.run.name, "id": self.run.id, "group": group,
                     "job_type": job_type}
-            data = (json.dumps(info, indent=2) + "\n").encode()
-            write_atomically(os.path.join(run_dir, RUN_INFO), lambda f: f.write(data))
+            write_json_atomically(os.path.join(run_dir, RUN_INFO), info, indent=2)
 
     def log(self, metrics: Mapping[str, Any], step: int) -> None:
         values = {k: float(v) for k, v in metrics.items()}

@@ -11,7 +11,7 @@ import typing
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
-from diffusion_framework.common.atomic import write_atomically
+from diffusion_framework.common.atomic import write_json_atomically
 
 FILENAME = "manifest.json"
 SCHEMA_VERSION = 1
@@ -82,8 +82,7 @@ def run_dir_of(ckpt_path: str | os.PathLike) -> str:
 
 def write_manifest(run_dir: str | os.PathLike, manifest: RunManifest) -> str:
     """Write `<run_dir>/manifest.json` atomically."""
-    data = (json.dumps(asdict(manifest), indent=2) + "\n").encode()
-    return write_atomically(manifest_path(run_dir), lambda f: f.write(data))
+    return write_json_atomically(manifest_path(run_dir), asdict(manifest), indent=2)
 
 
 def _accepted(hint: type | types.UnionType) -> tuple[type, ...]:

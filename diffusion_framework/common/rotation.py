@@ -24,8 +24,6 @@ from typing import TypeVar
 import numpy as np
 import torch
 
-from diffusion_framework.data.contract import POSITION, ROTATION
-
 Array = TypeVar("Array", np.ndarray, torch.Tensor)
 _SMALL = 1e-4  # below this angle (rad) Taylor series replace sin(x)/x and friends
 
@@ -163,20 +161,6 @@ def rot6d_to_rotvec(rot6d: Array) -> Array:
     t, was_np, dtype = _as_torch(rot6d)
     _check_last(t, 6, "rot6d")
     return _back(_quaternion_to_rotvec(_matrix_to_quaternion(_gram_schmidt(t))), was_np, dtype)
-
-
-def pose_to_pose9d(pose: Array) -> Array:
-    """(..., 6) x y z ox oy oz -> (..., 9) x y z + 6-D rotation."""
-    t, was_np, dtype = _as_torch(pose)
-    _check_last(t, 6, "pose")
-    return _back(torch.cat([t[..., POSITION], rotvec_to_rot6d(t[..., ROTATION])], -1), was_np, dtype)
-
-
-def pose9d_to_pose(pose9d: Array) -> Array:
-    """(..., 9) x y z + 6-D rotation -> (..., 6) x y z ox oy oz."""
-    t, was_np, dtype = _as_torch(pose9d)
-    _check_last(t, 9, "pose9d")
-    return _back(torch.cat([t[..., POSITION], rot6d_to_rotvec(t[..., POSITION.stop:])], -1), was_np, dtype)
 
 
 def quat_to_rotvec(quat: Array) -> Array:

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from diffusion_framework.data.obs import convert_raw_obs, obs_specs
+from diffusion_framework.data.obs import check_obs_keys, convert_raw_obs, obs_specs
 from diffusion_framework.data.replay_buffer import ReplayBuffer, is_image_key
 from diffusion_framework.data.sampler import SequenceSampler
 
@@ -18,7 +18,7 @@ ACTION_KEY = "action"
 
 
 class DatasetConfigError(ValueError):
-    """The dataset arguments do not fit the buffers (keys, filters, split)."""
+    """The dataset arguments do not fit the buffers (filters, split); a missing key is an ObsSpecError."""
 
 
 def cap_episodes(chosen: list[int], max_episodes: int | None, seed: int) -> list[int]:
@@ -98,9 +98,7 @@ class EpisodeDataset(torch.utils.data.Dataset):
         self.arrangers: set[str] = set()  # who arranged their scenes ("sim": the simulation, by seed)
         for source in sources:
             rb = source if isinstance(source, ReplayBuffer) else ReplayBuffer.open(source, mode="r")
-            missing = [k for k in [*obs_keys, ACTION_KEY] if k not in rb]
-            if missing:
-                raise DatasetConfigError(f"{rb.name} lacks key(s) {missing} that shape_meta needs; it has {rb.keys()}")
+            check_obs_keys(rb.keys(), [*obs_keys, ACTION_KEY], rb.name)  # so no window below lacks one
             metas = rb.episode_metas()
             chosen = cap_episodes(select_episodes(metas, filters), max_episodes, seed)
             train, val = split_episodes(len(chosen), val_ratio, seed)
@@ -140,11 +138,6 @@ class EpisodeDataset(torch.utils.data.Dataset):
         idx %= max(len(self), 1)
         b = np.searchsorted(self._offsets, idx, side="right") - 1
         return b, idx - self._offsets[b]
-
-    def raw_window(self, idx: int) -> dict[str, np.ndarray]:
-        """Window `idx` as raw buffer arrays (obs keys: n_obs_steps rows, action: horizon rows)."""
-        b, i = self._locate([idx])
-        return self.samplers[int(b[0])].sample(int(i[0]), self._readers[int(b[0])])
 
     def __getitem__(self, idx: int) -> dict[str, Any]:
         return self.__getitems__([idx])[0]

@@ -5,7 +5,7 @@ and state are converted identically at train and test time.
 """
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from typing import Any
 
 import numpy as np
@@ -13,6 +13,15 @@ import numpy as np
 
 class ObsSpecError(ValueError):
     """Raw observations do not match the task's shape_meta."""
+
+
+def check_obs_keys(present: Iterable[str], needed: Iterable[str], source: str) -> None:
+    """The one check that observations have the keys shape_meta needs (a buffer's, an env's, a batch's):
+    an ObsSpecError naming `source` (a file, or what handed them over), each missing key and those there."""
+    present = set(present)
+    missing = [k for k in needed if k not in present]
+    if missing:
+        raise ObsSpecError(f"{source} lacks key(s) {missing} that shape_meta needs; it has {sorted(present)}")
 
 
 def obs_specs(shape_meta: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
@@ -33,11 +42,6 @@ def obs_specs(shape_meta: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
     return specs
 
 
-def raw_keys(shape_meta: Mapping[str, Any]) -> list[str]:
-    """Buffer keys the observations are made of, in shape_meta order."""
-    return [k for spec in obs_specs(shape_meta).values() for k in spec["keys"]]
-
-
 def raw_obs_to_policy_obs(raw: Mapping[str, np.ndarray], shape_meta: Mapping[str, Any]) -> dict[str, np.ndarray]:
     """Convert raw arrays with any leading dims (..., To, ...) into policy inputs.
 
@@ -54,11 +58,9 @@ def convert_raw_obs(raw: Mapping[str, np.ndarray], specs: Mapping[str, dict[str,
     image_dtype="uint8" keeps images as uint8 (..., 3, H, W) in 0..255 (a quarter of the bytes
     to move between processes); `images_to_float` finishes the conversion on the consumer side.
     """
+    check_obs_keys(raw, [k for spec in specs.values() for k in spec["keys"]], "the raw observation")
     out = {}
     for name, spec in specs.items():
-        missing = [k for k in spec["keys"] if k not in raw]
-        if missing:
-            raise ObsSpecError(f"observation '{name}' needs raw key(s) {missing}; got {sorted(raw)}")
         if spec["type"] == "rgb":
             img = np.asarray(raw[name])
             if img.dtype != np.uint8 or img.ndim < 3 or img.shape[-1] != 3:

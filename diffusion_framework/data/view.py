@@ -11,31 +11,21 @@ from __future__ import annotations
 
 import argparse
 import json
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from diffusion_framework.common.optional import require
+from diffusion_framework.data.action_log import ACTION_LOG, ActionLog
 from diffusion_framework.data.episodes import ACTION_NAMES, POSE_NAMES, Episode, cameras_of, read_episode
-from diffusion_framework.eval.recording import ACTION_LOG
-
-@dataclass(frozen=True)
-class PredictedChunks:
-    """A trial's predicted chunks: `action` (chunks, horizon, 7) due at `action_time` (chunks, horizon);
-    NaN pads chunks shorter than the longest."""
-
-    action: np.ndarray
-    action_time: np.ndarray
 
 
-def predicted_chunks(buffer: Path, index: int) -> PredictedChunks | None:
-    """The chunks of the evaluation trial that is episode `index` of `buffer` (an eval dir's
+def predicted_chunks(buffer: Path, index: int) -> ActionLog | None:
+    """The action log of the evaluation trial that is episode `index` of `buffer` (an eval dir's
     rollouts.zarr, its trials under trials/), or None where the episode is no recorded trial."""
     for summary in sorted((Path(buffer).parent / "trials").glob("**/trial.json")):
         if json.loads(summary.read_text()).get("episode") == index and (summary.parent / ACTION_LOG).is_file():
-            with np.load(summary.parent / ACTION_LOG) as log:
-                return PredictedChunks(log["action"], log["action_time"])
+            return ActionLog.read(summary.parent / ACTION_LOG)
     return None
 
 
@@ -47,7 +37,7 @@ def send_series(rec, path: str, steps: np.ndarray, times: np.ndarray, values: np
                      columns=rr.Scalars.columns(scalars=np.asarray(values, np.float64)))
 
 
-def log_episode(rec, episode: Episode, cameras: list[str], chunks: PredictedChunks | None) -> None:
+def log_episode(rec, episode: Episode, cameras: list[str], chunks: ActionLog | None) -> None:
     """Log the episode into the rerun recording stream `rec`."""
     import rerun as rr
 
@@ -69,7 +59,7 @@ def log_episode(rec, episode: Episode, cameras: list[str], chunks: PredictedChun
         log_chunks(rec, chunks, timestamps)
 
 
-def log_chunks(rec, chunks: PredictedChunks, timestamps: np.ndarray) -> None:
+def log_chunks(rec, chunks: ActionLog, timestamps: np.ndarray) -> None:
     """Each predicted chunk as a line of its own per action dimension, beside the executed action,
     at the rows its actions were due (the row commanded at, or just after, the due time)."""
     for k, (actions, due) in enumerate(zip(chunks.action, chunks.action_time)):

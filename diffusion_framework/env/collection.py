@@ -14,8 +14,7 @@ from tqdm import tqdm
 
 from diffusion_framework.common.checks import COUNT, COUNT_OR_NULL, INDEX, check
 from diffusion_framework.data.contract import POSE, PWM
-from diffusion_framework.env.action_queue import ActionCounts
-from diffusion_framework.env.env import RobotEnv
+from diffusion_framework.env.env import EpisodeStats, RobotEnv
 from diffusion_framework.env.teleop.base import Teleop, TeleopEvent
 
 
@@ -27,21 +26,25 @@ class CollectionSummary:
     interrupted: bool = False  # Ctrl-C / SIGTERM: the episode in flight was discarded
     quit: bool = False
     lengths: list[int] = field(default_factory=list)  # steps of each saved episode
-    counts: ActionCounts = field(default_factory=ActionCounts)
-    late_frames: int = 0
-    repeated_frames: int = 0
-    ticks: int = 0
+    stats: EpisodeStats = field(default_factory=EpisodeStats)  # every recorded episode's counts, summed
     clock_seconds: float = 0.0
     wall_seconds: float = 0.0
 
+    def add_episode(self, stats: EpisodeStats, clock_seconds: float, wall_seconds: float) -> None:
+        """Count a recorded episode (saved or not): its stats and how long it took."""
+        self.stats.add(stats)
+        self.clock_seconds += clock_seconds
+        self.wall_seconds += wall_seconds
+
     def as_dict(self) -> dict:
+        ticks = self.stats.ticks
         return {
             "saved": self.saved, "discarded_by_operator": self.discarded_by_operator,
             "discarded_failed": self.discarded_failed, "interrupted": self.interrupted,
             "mean_length_steps": float(np.mean(self.lengths)) if self.lengths else 0.0,
-            **self.counts.as_dict(), "late_frames": self.late_frames, "repeated_frames": self.repeated_frames,
-            "control_rate_hz": self.ticks / self.clock_seconds if self.clock_seconds else 0.0,
-            "wall_ticks_per_s": self.ticks / self.wall_seconds if self.wall_seconds else 0.0,
+            **self.stats.as_dict(),
+            "control_rate_hz": ticks / self.clock_seconds if self.clock_seconds else 0.0,
+            "wall_ticks_per_s": ticks / self.wall_seconds if self.wall_seconds else 0.0,
         }
 
     def render(self) -> str:
@@ -146,12 +149,7 @@ def run_episode(env: RobotEnv, teleop: Teleop, case: int, meta: dict, summary: C
             outcome = "save"
         elif env.clock.now() - t0 >= time_limit_s:
             outcome = "timeout"
-    summary.ticks += env.stats.ticks
-    summary.clock_seconds += env.clock.now() - t0
-    summary.wall_seconds += time.monotonic() - wall0
-    summary.counts.add(env.stats.counts)
-    summary.late_frames += env.stats.late_frames
-    summary.repeated_frames += env.stats.repeated_frames
+    summary.add_episode(env.stats, env.clock.now() - t0, time.monotonic() - wall0)
     success = marked_success or bool(env.is_success())
     length = env.episode_length
     if outcome == "discard":

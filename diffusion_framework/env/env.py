@@ -7,7 +7,7 @@ import time
 from collections import deque
 from collections.abc import Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -38,21 +38,37 @@ class TaskInfo:
 
 @dataclass
 class EpisodeStats:
-    """What happened in the episode in flight (also stored in the saved episode's metadata)."""
+    """What happened in the episode in flight, counted (every field a count: `add` sums them all); the
+    saved episode's metadata stores them (`as_meta`)."""
 
     counts: ActionCounts = field(default_factory=ActionCounts)
     late_frames: int = 0  # a camera's newest frame was older than one control period at a tick
     repeated_frames: int = 0  # a camera delivered no new frame since the previous tick
     missed_ticks: int = 0  # control ticks the loop was too late for (wall clock)
     ticks: int = 0
-    clock_start: float = 0.0
-    wall_start: float = 0.0
 
-    def as_meta(self, clock_now: float) -> dict:
-        elapsed = max(clock_now - self.clock_start, 1e-9)
+    def add(self, other: EpisodeStats) -> None:
+        """Add every count of `other` to these."""
+        for f in fields(self):
+            mine = getattr(self, f.name)
+            if isinstance(mine, ActionCounts):
+                mine.add(getattr(other, f.name))
+            else:
+                setattr(self, f.name, mine + getattr(other, f.name))
+
+    def as_dict(self) -> dict[str, int]:
+        """Every count by name, the action counts' flattened in."""
+        out: dict[str, int] = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            out.update(value.as_dict() if isinstance(value, ActionCounts) else {f.name: value})
+        return out
+
+    def as_meta(self, seconds: float) -> dict:
+        """The episode metadata's stats (their stored keys), after `seconds` of recording on the env's clock."""
         return {"action_counts": self.counts.as_dict(), "late_frames": self.late_frames,
                 "repeated_frames": self.repeated_frames, "missed_ticks": self.missed_ticks,
-                "control_rate_hz": self.ticks / elapsed}
+                "control_rate_hz": self.ticks / max(seconds, 1e-9)}
 
 
 @dataclass(frozen=True)
@@ -65,10 +81,11 @@ class Submitted:
 
 @dataclass
 class _Recording:
-    """The episode being recorded: its metadata, its sinks, how many ticks they got."""
+    """The episode being recorded: its metadata, its sinks, when it started (env clock), how many ticks they got."""
 
     meta: dict
     sinks: list[TickSink]
+    started: float
     ticks: int = 0
     last_time: float = float("-inf")
 
@@ -260,7 +277,7 @@ class RobotEnv:
             for history in (self._states, *self._frames.values()):
                 history.clear()
             now = self.clock.now()
-            self.stats = EpisodeStats(clock_start=now, wall_start=time.time())
+            self.stats = EpisodeStats()
             self._poll()
             self._next_tick = now + self.control_period
             state = self._states[-1]
@@ -297,8 +314,8 @@ class RobotEnv:
         meta = {**base, **(meta or {})}
         writer = [EpisodeWriter(self._replay_buffer)] if self._replay_buffer is not None else []
         with self._lock:  # the control thread records each action it sends
-            self._recording = _Recording(meta, [*writer, *sinks])
-            self.stats = EpisodeStats(clock_start=self.clock.now(), wall_start=time.time())
+            self._recording = _Recording(meta, [*writer, *sinks], started=self.clock.now())
+            self.stats = EpisodeStats()
 
     @property
     def recording(self) -> bool:
@@ -319,7 +336,7 @@ class RobotEnv:
         self.cancel_actions()
         with self._lock:
             recording, self._recording = self._recording, None
-        stats_meta = self.stats.as_meta(self.clock.now())
+        stats_meta = self.stats.as_meta(self.clock.now() - recording.started)
         log.debug("episode end (save=%s, %d steps): %s", save, recording.ticks, stats_meta)
         if not save or recording.ticks == 0:
             recording.close(None)

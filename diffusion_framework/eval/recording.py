@@ -1,14 +1,14 @@
 """Record one evaluation trial: an mp4 per camera (a tick sink), the action chunks sent and the env's counts."""
 from __future__ import annotations
 
-import json
 import os
 from typing import Any, Mapping
 
 import numpy as np
 
+from diffusion_framework.common.atomic import write_json_atomically
 from diffusion_framework.common.mp4 import Mp4Writer
-from diffusion_framework.data.contract import ACTION_DIM
+from diffusion_framework.data.action_log import ActionLog, LoggedChunk
 from diffusion_framework.env.action_queue import COUNT_KEYS
 from diffusion_framework.env.recorder import Tick, TickSink
 
@@ -44,43 +44,25 @@ class CameraVideos(TickSink):
         return self.written
 
 
-ACTION_LOG = "actions.npz"  # a trial's action log, beside its trial.json
-
-
 class TrialRecorder:
-    """A trial's action log: each predicted chunk, its due times and what the env did with it."""
+    """A trial's action log (data/action_log.py): each predicted chunk, its due times and what the env did with it."""
 
     def __init__(self, record_dir: str) -> None:
         self.record_dir = record_dir
-        self.steps: list[dict[str, Any]] = []
+        self.steps: list[LoggedChunk] = []
 
     def add_step(self, obs_time: float, timestamps: np.ndarray, actions: np.ndarray, submitted) -> None:
         """One chunk handed to the env and what it did with it (an env ``Submitted``)."""
         queued = np.zeros(len(actions), bool)
         queued[submitted.kept] = True
-        self.steps.append({"obs_time": obs_time, "timestamps": np.asarray(timestamps, np.float64),
-                           "actions": np.asarray(actions, np.float32), "queued": queued,
-                           "counts": [int(v) for v in submitted.counts.as_dict().values()]})
+        self.steps.append(LoggedChunk(float(obs_time), np.asarray(timestamps, np.float64),
+                                      np.asarray(actions, np.float32), queued,
+                                      tuple(int(v) for v in submitted.counts.as_dict().values())))
 
     def write(self, summary: Mapping[str, Any], videos: Mapping[str, str], fps: float) -> dict[str, Any]:
-        """Write the action log (``actions.npz``) and ``trial.json`` (naming the trial's ``videos``); returns the
-        summary."""
-        os.makedirs(self.record_dir, exist_ok=True)
-        n = len(self.steps)
-        horizon = max((len(s["actions"]) for s in self.steps), default=0)
-        actions = np.full((n, horizon, ACTION_DIM), np.nan, np.float32)
-        times = np.full((n, horizon), np.nan, np.float64)
-        queued = np.zeros((n, horizon), bool)
-        for i, s in enumerate(self.steps):
-            actions[i, :len(s["actions"])] = s["actions"]
-            times[i, :len(s["timestamps"])] = s["timestamps"]
-            queued[i, :len(s["queued"])] = s["queued"]
-        np.savez(os.path.join(self.record_dir, ACTION_LOG),
-                 obs_time=np.array([s["obs_time"] for s in self.steps], np.float64),
-                 action_time=times, action=actions, queued=queued,
-                 counts=np.array([s["counts"] for s in self.steps], np.int64).reshape(n, len(COUNT_KEYS)),
-                 count_keys=np.array(COUNT_KEYS))
+        """Write the action log (``actions.npz``) and ``trial.json`` (naming the trial's ``videos``), each
+        atomically; returns the summary."""
+        ActionLog.of(self.steps, COUNT_KEYS).write(self.record_dir)
         full = {**dict(summary), "videos": dict(videos), "video_fps": float(fps)}
-        with open(os.path.join(self.record_dir, "trial.json"), "w") as f:
-            json.dump(full, f, indent=2)
+        write_json_atomically(os.path.join(self.record_dir, "trial.json"), full, indent=2)
         return full

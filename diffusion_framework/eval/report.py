@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import csv
 import glob
+import io
 import json
 import os
 import shutil
@@ -22,6 +23,7 @@ import sys
 from dataclasses import asdict, dataclass, field
 from typing import Any, Mapping, Sequence
 
+from diffusion_framework.common.atomic import replaced_atomically, write_atomically, write_json_atomically
 from diffusion_framework.common.manifest import policy_file_path
 from diffusion_framework.env.action_queue import COUNT_KEYS
 from diffusion_framework.eval.sweep import CheckpointInfo, heldout_name
@@ -124,14 +126,12 @@ def choose_best(table: VPRTable, checkpoints: Sequence[CheckpointInfo]) -> dict[
 
 def _link(source: str, target: str) -> None:
     """Point `target` at `source` (a relative symlink, else a copy), atomically."""
-    tmp = target + ".tmp"
-    if os.path.lexists(tmp):
-        os.remove(tmp)
-    try:
-        os.symlink(os.path.relpath(os.path.abspath(source), os.path.dirname(os.path.abspath(target))), tmp)
-    except OSError:
-        shutil.copyfile(source, tmp)
-    os.replace(tmp, target)  # atomic: the target is never half-written
+    with replaced_atomically(target) as tmp:
+        os.remove(tmp)  # os.symlink needs a free name
+        try:
+            os.symlink(os.path.relpath(os.path.abspath(source), os.path.dirname(os.path.abspath(target))), tmp)
+        except OSError:
+            shutil.copyfile(source, tmp)
 
 
 def link_best(best_path: str, eval_dir: str) -> str:
@@ -143,10 +143,12 @@ def link_best(best_path: str, eval_dir: str) -> str:
 
 
 def write_csv(path: str, rows: Sequence[Mapping[str, Any]]) -> None:
-    with open(path, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else ["empty"])
-        writer.writeheader()
-        writer.writerows(rows)
+    """`rows` as a CSV file with a header (their keys), atomically."""
+    text = io.StringIO(newline="")
+    writer = csv.DictWriter(text, fieldnames=list(rows[0]) if rows else ["empty"])
+    writer.writeheader()
+    writer.writerows(rows)
+    write_atomically(path, text.getvalue())
 
 
 def _csv_rows(table: VPRTable, checkpoints: Sequence[CheckpointInfo]) -> list[dict]:
@@ -350,8 +352,7 @@ def write_report(eval_dir: str, table: VPRTable, checkpoints: Sequence[Checkpoin
     if chosen is not None:
         lines += heldout_section(table, heldout, chosen)
     lines += trials_markdown(rows)
-    with open(os.path.join(eval_dir, "report.md"), "w") as f:
-        f.write("\n".join(lines))
+    write_atomically(os.path.join(eval_dir, "report.md"), "\n".join(lines))
     summary = {"kind": SUMMARY_KIND, **asdict(info), "best": best,
                "overall": table.overall.as_dict() if table.overall else None,
                "overall_true_success": _success_dict(table.success_overall),
@@ -359,10 +360,7 @@ def write_report(eval_dir: str, table: VPRTable, checkpoints: Sequence[Checkpoin
                                for c in checkpoints if c.name in table.per_checkpoint]}
     if chosen is not None:
         summary["best_heldout"] = heldout_summary(table, heldout, chosen)
-    tmp = os.path.join(eval_dir, "summary.json.tmp")
-    with open(tmp, "w") as f:
-        json.dump(summary, f, indent=2, default=str)
-    os.replace(tmp, os.path.join(eval_dir, "summary.json"))
+    write_json_atomically(os.path.join(eval_dir, "summary.json"), summary, indent=2, default=str)
     return summary
 
 
@@ -445,8 +443,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     os.makedirs(out, exist_ok=True)
     text = (f"# Table I: best-checkpoint VPR per task and architecture ({len(summaries)} evaluations)\n\n"
             + table1_markdown(entries) + f"\n\n{small_sample_note(None)} n = trials of the best checkpoint.\n")
-    with open(os.path.join(out, "table1.md"), "w") as f:
-        f.write(text)
+    write_atomically(os.path.join(out, "table1.md"), text)
     write_csv(os.path.join(out, "table1.csv"), entries)
     sys.stdout.write(text)
     return 0

@@ -30,7 +30,6 @@ import re
 import secrets
 import socket
 import sys
-import tempfile
 import threading
 from dataclasses import dataclass
 from http import HTTPStatus
@@ -39,6 +38,7 @@ from importlib import resources
 from typing import Any, Mapping, Sequence, TextIO
 from urllib.parse import parse_qs, quote, urlsplit
 
+from diffusion_framework.common.atomic import is_temporary, write_json_atomically
 from diffusion_framework.common.optional import install_command, optional
 from diffusion_framework.eval.ballot import TrialForVote, WebBallotConfig
 from diffusion_framework.eval.votes import VoteStore, VoteStoreError
@@ -73,20 +73,6 @@ class BallotClosedError(RuntimeError):
     """The web ballot stopped while a trial was open for votes."""
 
 
-def _write_atomically(path: str, text: str) -> None:
-    """`text` into `path` via a private temporary file renamed over it: never a half-written file."""
-    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(path), prefix=os.path.basename(path) + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
-
-
 def evaluator_tokens(eval_dir: str, evaluators: Sequence[str]) -> dict[str, str]:
     """{evaluator: token} from ``<eval_dir>/ballot_tokens.json``; evaluators without one get a new
     random token, written back (readable by the owner only) before it is handed out."""
@@ -101,8 +87,7 @@ def evaluator_tokens(eval_dir: str, evaluators: Sequence[str]) -> dict[str, str]
     missing = [e for e in evaluators if e not in stored]
     if missing:
         stored.update({e: secrets.token_urlsafe(16) for e in missing})
-        os.makedirs(eval_dir, exist_ok=True)
-        _write_atomically(path, json.dumps(stored, indent=1, sort_keys=True) + "\n")
+        write_json_atomically(path, stored, private=True, indent=1, sort_keys=True)
     return {e: stored[e] for e in evaluators}
 
 
@@ -132,7 +117,7 @@ def trial_videos(trial: TrialForVote) -> list[str]:
     (a link to a file elsewhere, a folder or a pipe named *.mp4 is none)."""
     if not trial.record_dir or not os.path.isdir(trial.record_dir):
         return []
-    return sorted(n for n in os.listdir(trial.record_dir) if n.endswith(".mp4") and not n.endswith(".part.mp4")
+    return sorted(n for n in os.listdir(trial.record_dir) if n.endswith(".mp4") and not is_temporary(n)
                   and _file_inside(trial.record_dir, n))
 
 

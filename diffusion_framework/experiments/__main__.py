@@ -4,7 +4,9 @@ import os
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from diffusion_framework.configs import CONF_DIR, register_configs
+from diffusion_framework.common.atomic import write_atomically
+from diffusion_framework.common.paths import CONF_DIR
+from diffusion_framework.configs import register_configs
 from diffusion_framework.experiments.runner import Runner, stage_seconds
 
 register_configs()
@@ -20,9 +22,7 @@ def main(cfg: DictConfig) -> None:
               + ", ".join(f"{k} {v / 60:.1f} min" for k, v in seconds.items()) + ".\n")
     out = os.path.join(runner.root, f"{cfg.name}.md")
     if not cfg.dry_run:
-        os.makedirs(runner.root, exist_ok=True)
-        with open(out, "w") as f:
-            f.write(table + timing)
+        write_atomically(out, table + timing)
     print("\n" + table + timing + (f"Written to {out}." if not cfg.dry_run else "(dry run: nothing ran)"))
     if runner.failures:
         raise SystemExit(f"{len(runner.failures)} stage(s) failed; the table shows what finished. "

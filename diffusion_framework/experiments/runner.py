@@ -21,16 +21,11 @@ from typing import Any, Sequence
 
 from omegaconf import DictConfig, OmegaConf
 
+from diffusion_framework.common.atomic import write_json_atomically
+from diffusion_framework.common.paths import CONF_DIR, REPO_ROOT
 from diffusion_framework.experiments.scale import Scale
 
 EXPERT = "scripted_expert"       # the operator recorded with the sim's demonstrations
-
-
-def conf_dir() -> str:
-    """conf/ (imported when called: diffusion_framework.configs imports the studies' schemas)."""
-    from diffusion_framework.configs import CONF_DIR
-
-    return CONF_DIR
 
 
 class StageFailed(RuntimeError):
@@ -39,9 +34,9 @@ class StageFailed(RuntimeError):
 
 def task_facts(task: str) -> DictConfig:
     """conf/task/<task>.yaml: its cases and the paper's facts (paper.n_demos, paper.vpr, ...)."""
-    path = os.path.join(conf_dir(), "task", f"{task}.yaml")
+    path = os.path.join(CONF_DIR, "task", f"{task}.yaml")
     if not os.path.isfile(path):
-        known = sorted(f[:-5] for f in os.listdir(os.path.join(conf_dir(), "task")) if f.endswith(".yaml"))
+        known = sorted(f[:-5] for f in os.listdir(os.path.join(CONF_DIR, "task")) if f.endswith(".yaml"))
         raise ValueError(f"task {task!r}: no {path}; the tasks are {', '.join(known)}")
     return OmegaConf.load(path)
 
@@ -60,7 +55,7 @@ class Buffer:
 
 def architecture_overrides(arch: str, scale: Scale) -> list[str]:
     """train.py overrides that pick a Table I architecture (conf/experiment/table1/) at this scale."""
-    if not os.path.isfile(os.path.join(conf_dir(), "experiment", "table1", f"{arch}.yaml")):
+    if not os.path.isfile(os.path.join(CONF_DIR, "experiment", "table1", f"{arch}.yaml")):
         raise ValueError(f"architecture {arch!r}: no conf/experiment/table1/{arch}.yaml")
     return [f"+experiment/table1={arch}", *scale.architecture.get(arch, [])]
 
@@ -154,7 +149,8 @@ class Runner:
                "WANDB_MODE": os.environ.get("WANDB_MODE", "offline")}
         start = time.monotonic()
         with open(log, "a") as out:
-            rc = subprocess.run([self.python, *argv], cwd=os.path.dirname(conf_dir()), stdout=out, stderr=subprocess.STDOUT, env=env).returncode
+            rc = subprocess.run([self.python, *argv], cwd=REPO_ROOT, stdout=out, stderr=subprocess.STDOUT,
+                                env=env).returncode
         seconds = time.monotonic() - start
         record = {"stage": kind, "name": name, "seconds": round(seconds, 1), "rc": rc, "command": command,
                   "finished": time.strftime("%Y-%m-%d %H:%M:%S")}
@@ -164,9 +160,7 @@ class Runner:
             with open(log) as f:
                 tail = "".join(f.readlines()[-15:])
             raise StageFailed(f"{kind} {name} failed (exit {rc}); its log: {log}\n{tail}")
-        os.makedirs(os.path.dirname(marker), exist_ok=True)
-        with open(marker, "w") as f:
-            json.dump(record, f)
+        write_json_atomically(marker, record)
         print(f"   done in {_minutes(seconds)} (log: {log})", flush=True)
 
     def elapsed(self) -> str:

@@ -21,6 +21,8 @@ from torch import nn
 from torchvision.models import resnet18, resnet34
 from torchvision.ops import FeaturePyramidNetwork
 
+from diffusion_framework.data.obs import check_obs_keys
+
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 BACKBONES = ("resnet18", "resnet34", "fpn_resnet34")
@@ -278,9 +280,7 @@ class ObsEncoder(nn.Module):
             )
 
     def forward(self, obs: Mapping[str, torch.Tensor]) -> torch.Tensor:
-        missing = [k for k in self.rgb_keys + self.low_dim_keys if k not in obs]
-        if missing:
-            raise KeyError(f"observation lacks keys {missing}; has {sorted(obs)}")
+        check_obs_keys(obs, self.rgb_keys + self.low_dim_keys, "the encoder's observation")
         b, to = obs[(self.rgb_keys + self.low_dim_keys)[0]].shape[:2]
         images = []
         for key in self.rgb_keys:

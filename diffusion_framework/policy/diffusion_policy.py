@@ -22,10 +22,10 @@ from diffusers import DDIMScheduler, DDPMScheduler, DPMSolverMultistepScheduler,
 from torch import nn
 from torch.profiler import record_function
 
-from diffusion_framework.common.rotation import pose9d_to_pose, pose_to_pose9d
-from diffusion_framework.data.contract import ACTION_DIM, POSE, POSITION, PWM
+from diffusion_framework.common.rotation import rot6d_to_rotvec, rotvec_to_rot6d
+from diffusion_framework.data.contract import ACTION_DIM, POSITION, PWM, ROTATION
 from diffusion_framework.data.normalizer import LinearNormalizer
-from diffusion_framework.data.obs import images_to_float
+from diffusion_framework.data.obs import check_obs_keys, images_to_float
 from diffusion_framework.model.encoders import ObsEncoder
 
 POSE_KEY = "robot_eef_pose"
@@ -51,12 +51,12 @@ def compiled_frozen(fn: Callable) -> Callable:
 
 def pose_pwm_to_learning(x: torch.Tensor) -> torch.Tensor:
     """(..., 7) pose (rotation vector) + PWM -> (..., 10) pose with 6-D rotation + PWM."""
-    return torch.cat([pose_to_pose9d(x[..., POSE]), x[..., PWM:]], dim=-1)
+    return torch.cat([x[..., POSITION], rotvec_to_rot6d(x[..., ROTATION]), x[..., PWM:]], dim=-1)
 
 
 def learning_to_pose_pwm(x: torch.Tensor) -> torch.Tensor:
     """(..., 10) -> (..., 7); inverse of `pose_pwm_to_learning`."""
-    return torch.cat([pose9d_to_pose(x[..., POSE_9D]), x[..., POSE_9D.stop:]], dim=-1)
+    return torch.cat([x[..., POSITION], rot6d_to_rotvec(x[..., ROTATION_6D_DIMS]), x[..., POSE_9D.stop:]], dim=-1)
 
 
 class DiffusionPolicy(nn.Module):
@@ -175,10 +175,9 @@ class DiffusionPolicy(nn.Module):
 
         Images may come as float in [0, 1] or as uint8 in 0..255 (scaled here, on the device).
         """
+        check_obs_keys(obs, self.encoder.rgb_keys + self.low_dim_keys, "the policy's observation")
         out = {}
         for key in self.encoder.rgb_keys + self.low_dim_keys:
-            if key not in obs:
-                raise KeyError(f"observation lacks {key!r}; has {sorted(obs)}")
             x = torch.as_tensor(obs[key], device=self.device)
             x = images_to_float(x) if x.dtype == torch.uint8 else x.to(torch.float32)
             if x.ndim < 3 or x.shape[1] != self.n_obs_steps:

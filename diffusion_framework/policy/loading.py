@@ -30,7 +30,7 @@ def write_policy_file(path: str, policy: torch.nn.Module, config: dict[str, Any]
     """Write `policy`'s state dict and `config` (JSON) to `path`, atomically; `weights` says which they are."""
     state = {k: v.detach().cpu().contiguous() for k, v in policy.state_dict().items()}
     data = save(state, metadata={"config": json.dumps(config), "weights": weights})
-    return write_atomically(path, lambda f: f.write(data))
+    return write_atomically(path, data)
 
 
 def _safetensors_trouble(f: BinaryIO, size: int) -> str:

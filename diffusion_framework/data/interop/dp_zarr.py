@@ -24,6 +24,7 @@ import zarr
 from zarr.core.sync import sync
 from zarr.storage import LocalStore, ZipStore
 
+from diffusion_framework.common.image import crop_to_aspect_and_resize
 from diffusion_framework.common.optional import optional
 from diffusion_framework.data.contract import CAMERA_KEYS, POSE_DIM
 from diffusion_framework.data.interop import keymap
@@ -245,8 +246,6 @@ class DpVideos:
                     raise InteropError(f"{path}: leads outside the dataset; expected a file inside {self.dataset}")
 
     def _transform(self, rgb: np.ndarray) -> np.ndarray:
-        # imported here: diffusion_framework.env loads the simulator and torch, which no other import needs
-        from diffusion_framework.env.cameras.base import crop_to_aspect_and_resize
         return crop_to_aspect_and_resize(rgb, self.size)
 
     def frames(self, episode: int, key: str, n_steps: int, rate: float) -> np.ndarray:

@@ -81,8 +81,8 @@ class LeRobotVideo(Mp4Writer):
         self.encoder, self.codec, self.options = encoder, encoder.codec, encoder.options(crf)
         os.environ.setdefault("SVT_LOG", "1")   # libsvtav1: errors only, not its ~40 lines of settings per file
 
-    def _open(self, h: int, w: int) -> tuple[Any, Any]:
-        container = av.open(self.tmp, "w")
+    def _open(self, tmp: str, h: int, w: int) -> tuple[Any, Any]:
+        container = av.open(tmp, "w")
         rate = Fraction(self.fps).limit_denominator(1001)
         stream = container.add_stream(self.encoder.library, rate=rate, options=self.options)
         stream.width, stream.height, stream.pix_fmt, stream.time_base = w, h, self.pix_fmt, 1 / rate

@@ -6,7 +6,8 @@ import threading
 import cv2
 
 from diffusion_framework.common.clock import Clock, WallClock
-from diffusion_framework.env.cameras.base import Camera, Frame, crop_to_aspect_and_resize
+from diffusion_framework.common.image import crop_to_aspect_and_resize
+from diffusion_framework.env.cameras.base import Camera, Frame
 
 
 class CameraError(RuntimeError):

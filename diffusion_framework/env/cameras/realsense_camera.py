@@ -7,9 +7,10 @@ import threading
 import numpy as np
 
 from diffusion_framework.common.clock import Clock, WallClock
+from diffusion_framework.common.image import crop_to_aspect_and_resize
 from diffusion_framework.common.optional import require
 from diffusion_framework.data.contract import GLOBAL_CAMERA, WRIST_CAMERA
-from diffusion_framework.env.cameras.base import Camera, Frame, crop_to_aspect_and_resize
+from diffusion_framework.env.cameras.base import Camera, Frame
 from diffusion_framework.env.cameras.opencv_camera import CameraError
 
 log = logging.getLogger(__name__)

@@ -31,6 +31,8 @@ from typing import Any
 
 import numpy as np
 
+from diffusion_framework.common.atomic import write_atomically
+from diffusion_framework.common.paths import CONF_DIR
 from diffusion_framework.common.rotation import matrix_to_rotvec
 from diffusion_framework.env.robots.base import GripperPWM, RobotState
 from diffusion_framework.env.teleop.base import ClutchedPoseMapper, Teleop, TeleopCommand, TeleopEvent
@@ -190,12 +192,9 @@ def _push_rotation(rest: np.ndarray, end: np.ndarray, still_m: float, min_push_m
 def write_calibration(rotation: np.ndarray, rig: str, conf_dir: str) -> str:
     """Write `teleop.headset_to_base` for `rig` under `conf_dir`, where conf/teleop/quest.yaml loads it."""
     path = os.path.join(conf_dir, "teleop", "quest_calibration", f"{rig}.yaml")
-    os.makedirs(os.path.dirname(path), exist_ok=True)
     rows = "\n".join(f"  - [{', '.join(f'{v:.6f}' for v in row)}]" for row in rotation)
-    with open(path, "w") as f:
-        f.write(f"# @package teleop\n# Written by python -m diffusion_framework.env.teleop.quest calibrate {rig}\n"
-                f"headset_to_base:\n{rows}\n")
-    return path
+    return write_atomically(path, f"# @package teleop\n# Written by python -m diffusion_framework.env.teleop.quest "
+                                  f"calibrate {rig}\nheadset_to_base:\n{rows}\n")
 
 
 def _lines(args, stop: threading.Event):
@@ -207,7 +206,6 @@ def _lines(args, stop: threading.Event):
 def main(argv: list[str] | None = None) -> None:
     """`capture OUT.txt`: the live stream to a file until Ctrl-C; `calibrate RIG`, `install APK`: see the
     module doc."""
-    from diffusion_framework.configs import CONF_DIR  # noqa: PLC0415 - configs imports this module
     parser = argparse.ArgumentParser(prog="python -m diffusion_framework.env.teleop.quest")
     parser.add_argument("command", choices=["capture", "calibrate", "install"])
     parser.add_argument("target", help="capture: the output file; calibrate: the rig's name; install: the APK")

@@ -9,17 +9,17 @@ when the reported position is halfway, less when the commanded motion itself is 
 includes the arm's own tracking lag: the simulated arm alone shows ~18 ms); a camera's latency
 is when its image change is halfway to its final value, counted in receipt time, less when the
 reported position was. The medians over the moves go to `conf/env/latency/measured.yaml` (on
-hardware; `out=<file>` elsewhere), which `conf/env/real.yaml` loads when it exists.
+hardware; `out=<file>` elsewhere), which `conf/env/real.yaml` loads when it exists. The command is
+`__main__.py`'s: it composes collect.yaml, so it sits above the schema registry; this module is the measurement.
 """
 from __future__ import annotations
 
 import os
-import sys
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from diffusion_framework.configs import CONF_DIR
+from diffusion_framework.common.paths import CONF_DIR
 from diffusion_framework.data.contract import POSITION
 from diffusion_framework.env.safety import clamp_target
 
@@ -114,31 +114,3 @@ def measure_latency(env, distance_m: float = 0.02, move_s: float = 0.05, moves: 
         raise
     median = {k: float(np.median([m[k] for m in per_move])) for k in per_move[0]}
     return LatencyEstimate(median.pop("robot_action_s"), median, per_move)
-
-
-def main(argv: list[str] | None = None) -> LatencyEstimate:
-    """Compose collect.yaml's env and task with the command line's overrides, measure, write."""
-    from diffusion_framework.configs import compose_config  # noqa: PLC0415
-    from diffusion_framework.env.factory import make_env  # noqa: PLC0415
-
-    overrides = list(sys.argv[1:] if argv is None else argv)
-    out = next((o.split("=", 1)[1] for o in overrides if o.startswith("out=")), None)
-    overrides = [o for o in overrides if not o.startswith("out=")]
-    cfg = compose_config("collect", ["operator=calibrate", *overrides])
-    with make_env(cfg.env, cfg.task) as env:
-        env.home()  # hardware: where the arm is free to move; the sim has no home pose and resets
-        env.reset(case=0, seed=0)
-        estimate = measure_latency(env)
-        out = out or (None if env.scene.simulated else MEASURED_LATENCY_FILE)
-    if out:
-        os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
-        with open(out, "w") as f:
-            f.write(estimate.as_config())
-    print(f"robot command latency {estimate.robot_action_s * 1e3:.1f} ms; cameras: "  # noqa: T201 - the CLI's result
-          + ", ".join(f"{k} {v * 1e3:.1f} ms" for k, v in estimate.camera_s.items())
-          + (f"\nwritten to {os.path.normpath(out)}" if out else ""))
-    return estimate
-
-
-if __name__ == "__main__":
-    main()
