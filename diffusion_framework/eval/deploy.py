@@ -20,6 +20,15 @@ any buffer (``dataset.filters={source: policy, success: true}`` picks episodes b
 episode is appended once it has ended and been marked, in one crash-safe append: a crash or Ctrl-C
 loses at most the episode in flight, and the arm is stopped on every way out. Each episode is also a
 line of ``<out_dir>/deploy.jsonl``; the end writes ``summary.json`` and prints a small table.
+
+Remote inference (docs/remote_inference.md): ``serve=host:port`` runs no arm, it serves the policy to a
+robot elsewhere (remote/server.py); ``policy_server=ws://host:port`` deploys here with the policy served
+there (remote/client.py's `RemotePolicy`, which run_rollout drives as a local policy). The robot side still
+names the policy it expects (``policy_path=`` or ``run_dir=``, a copy of the run or its policy file): only
+its config is read, for the task and the contract the server's policy must match (remote/policy_fit.py),
+and the episodes record the checkpoint the server ran. A server that fails, goes silent for
+``policy_server_timeout_s`` or goes away ends the session as any error does: the arm is stopped and the
+episode in flight is lost.
 """
 from __future__ import annotations
 
@@ -27,6 +36,7 @@ import hashlib
 import io
 import json
 import logging
+import math
 import os
 import select
 import sys
@@ -36,9 +46,11 @@ from dataclasses import dataclass, replace
 from typing import Any, Callable, List, Mapping, Optional
 
 import numpy as np
-from omegaconf import MISSING, DictConfig, OmegaConf
+from omegaconf import MISSING, DictConfig
 
-from diffusion_framework.common.checks import COUNT_OR_NULL, INDEX, check, fail
+from diffusion_framework.common.plain import plain
+from diffusion_framework.common.atomic import write_json_atomically
+from diffusion_framework.common.checks import COUNT_OR_NULL, INDEX, POSITIVE, check, fail
 from diffusion_framework.common.manifest import policy_file_path
 from diffusion_framework.data.contract import ACTION_DIM
 from diffusion_framework.env.collection import _InterruptBetweenTicks
@@ -47,6 +59,10 @@ from diffusion_framework.eval.evaluate import (eval_task, home_and_arrange, load
                                                rollout_config, trial_arranger)
 from diffusion_framework.eval.rollout import StopKey, run_rollout
 from diffusion_framework.eval.sweep import trial_seed
+from diffusion_framework.remote.client import RemotePolicy
+from diffusion_framework.remote.policy_fit import check_env_fits, policy_contract
+from diffusion_framework.remote.server import PolicyServer, parse_host_port, run_server
+from diffusion_framework.remote.token import DEFAULT_TOKEN_FILE, robot_token, server_token
 
 log = logging.getLogger(__name__)
 
@@ -80,6 +96,18 @@ class DeployConfig:
     record: bool = False               # append every finished episode to the replay buffer at dataset_path
     dataset_path: Optional[str] = "${out_dir}/rollouts.zarr"  # appending to a buffer goes on numbering (and seeding)
     out_dir: str = "outputs/deploy/${now:%Y-%m-%d_%H-%M-%S}"  # deploy.jsonl, summary.json, the Hydra log
+    # remote inference (docs/remote_inference.md): the policy runs on the server at ws://host:port (another
+    # machine's `deploy.py serve=...`); the policy_path/run_dir here is read for its config only; null: here
+    policy_server: Optional[str] = None
+    policy_server_timeout_s: float = 2.0  # a chunk later than this stops the arm and the session
+    # serve the policy to a robot elsewhere instead of deploying it: host:port (0.0.0.0:8765: the lab network;
+    # 127.0.0.1:0: this machine, a free port); the other deploy.* keys but policy_path/run_dir/policy.* are unused
+    serve: Optional[str] = None
+    serve_delay_s: float = 0.0            # serve: seconds added to each answer (a slow link, rehearsed)
+    serve_ready_file: Optional[str] = None  # serve: written (JSON: url, port, pid) once it accepts robots
+    # both ends: the server's shared secret (remote/token.py); serve writes a fresh one where there is none,
+    # the robot's machine needs a copy at its own policy_token_file
+    policy_token_file: str = DEFAULT_TOKEN_FILE
 
     def __post_init__(self) -> None:
         check(self, COUNT_OR_NULL, "n_episodes")
@@ -97,10 +125,17 @@ class DeployConfig:
                              "expected a replay buffer path when record=true")
         if not self.out_dir:
             fail("out_dir", self.out_dir, "a folder")
+        if self.policy_server is not None and not str(self.policy_server).startswith(("ws://", "wss://")):
+            fail("policy_server", self.policy_server, "null (the policy runs here) or ws://host:port")
+        check(self, POSITIVE, "policy_server_timeout_s")
+        if self.serve is not None:
+            parse_host_port(self.serve)
+            if self.policy_server is not None:
+                raise ValueError(f"serve={self.serve!r} and policy_server={self.policy_server!r}: expected one of "
+                                 "them (serve: this machine runs the policy; policy_server: another one does)")
+        if not (math.isfinite(self.serve_delay_s) and self.serve_delay_s >= 0):
+            fail("serve_delay_s", self.serve_delay_s, "a finite number of seconds >= 0")
 
-
-def _plain(node: Any) -> Any:
-    return OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node
 
 
 # ---- which policy --------------------------------------------------------------------------------
@@ -120,6 +155,13 @@ def resolve_policy(policy_path: str | None, run_dir: str | None) -> tuple[str, s
     if os.path.exists(latest):
         return latest, f"run_dir's {LATEST}: the run has no {BEST} (eval_real.py chooses one)"
     raise FileNotFoundError(f"run_dir={run_dir!r} has neither {BEST} nor {LATEST}; pass policy_path=<file>")
+
+
+def check_weights_choice(path: str, pcfg) -> None:
+    """Refuse policy.use_ema=false for a policy file (it holds the EMA weights only)."""
+    if path.endswith(".safetensors") and not pcfg.use_ema:
+        raise ValueError(f"policy.use_ema=false: {path} is a policy file, which holds the eval (EMA) weights only; "
+                         "the raw weights are in the .ckpt beside it (policy_path=<...>.ckpt)")
 
 
 def file_sha256(path: str) -> str:
@@ -400,8 +442,10 @@ class DeploySession:
             log.warning("%s: the policy gave %d non-finite actions (rejected; the arm held)", label,
                         row["rejected_nonfinite"])
         saved = f"; saved as episode {index} of {self.cfg.dataset_path}" if index is not None else ""
-        log.info("%s: %s (%s), %.1f s, ended by %s%s", label, outcome["outcome"], outcome["outcome_source"],
-                 row["duration_s"], row["end"], saved)
+        network = (f"; policy server round trip {row['network_ms_mean']:.1f} ms (max {row['network_ms_max']:.1f}), "
+                   f"its clock {row['clock_offset_ms']:+.1f} ms from ours" if "network_ms_mean" in row else "")
+        log.info("%s: %s (%s), %.1f s, ended by %s%s%s", label, outcome["outcome"], outcome["outcome_source"],
+                 row["duration_s"], row["end"], saved, network)
         return row
 
     def run(self) -> DeploySummary:
@@ -425,6 +469,7 @@ class DeploySession:
             log.error("episode %d stopped the arm: %s", number, summary.error)
             raise
         finally:
+            self.env.cancel_actions()  # the control thread (hardware) sends nothing more of the last chunk
             self.env.robot.stop()
             if self.writer is not None:
                 self.writer.pending = None
@@ -440,49 +485,110 @@ class DeploySession:
         self._write_row(row)
 
     def _finish(self, summary: DeploySummary) -> None:
-        with open(os.path.join(str(self.cfg.out_dir), "summary.json"), "w") as f:
-            json.dump({"policy": self.checkpoint, **summary.as_dict()}, f, indent=2)
+        write_json_atomically(os.path.join(str(self.cfg.out_dir), "summary.json"),
+                              {"policy": self.checkpoint, **summary.as_dict()}, indent=2)
         print(summary.render())  # noqa: T201 - the CLI's result
         log.info("deploy log: %s", self.log_path)
 
 
-def deploy(cfg: DictConfig, *, stream=None) -> DeploySummary:
-    """What `deploy.py` does: resolve and load the policy, build the env, run the episodes, summarise.
+def served_checkpoint_meta(policy, expected_path: str) -> dict[str, Any]:
+    """What each episode records about a policy a server ran: its checkpoint, sha256s and settings as the
+    server names them (plain strings and numbers only), the server, and the robot side's policy file,
+    with a warning where the served weights are not that file."""
+    served = policy.policy_meta
+    meta = {k: served[k] for k in ("checkpoint_path", "checkpoint_sha256", "weights_path", "weights_sha256")
+            if isinstance(served.get(k), str)}
+    if "checkpoint_path" not in meta:
+        raise ValueError(f"policy server {policy.url}: its welcome names no checkpoint_path (got {sorted(served)})")
+    settings = served.get("policy_settings")
+    meta["policy_settings"] = {k: v for k, v in settings.items() if isinstance(v, (str, int, float, bool))} \
+        if isinstance(settings, dict) else {}
+    expected = os.path.realpath(policy_file_path(expected_path))
+    meta.update(policy_server=str(policy.url), policy_server_host=str(policy.server.get("host")),
+                expected_policy_file=expected)
+    if file_sha256(expected) not in (meta.get("checkpoint_sha256"), meta.get("weights_sha256")):
+        log.warning("policy server %s serves %s, whose weights are not %s's (the same contract): deploying the "
+                    "server's", policy.url, meta["checkpoint_path"], expected)
+    return meta
+
+
+def open_policy(cfg: DictConfig, path: str, train_cfg: DictConfig) -> tuple[Any, dict[str, Any]]:
+    """(the policy, what episodes record of it): `path` loaded here, or with `policy_server` set, the server's
+    policy, refused unless its contract is `path`'s config's (before the arm connects either way)."""
+    if not cfg.policy_server:
+        policy, _ = load_for_eval(path, cfg.policy)
+        return policy, checkpoint_meta(path, cfg.policy)
+    policy = RemotePolicy.connect(str(cfg.policy_server), policy_contract(train_cfg),
+                                  token=robot_token(str(cfg.policy_token_file)),
+                                  timeout_s=float(cfg.policy_server_timeout_s))
+    try:
+        meta = served_checkpoint_meta(policy, path)
+    except BaseException:
+        policy.close()
+        raise
+    log.info("the policy runs on %s (%s); policy.* are the server's: %s", cfg.policy_server,
+             meta["checkpoint_path"], meta["policy_settings"])
+    return policy, meta
+
+
+def serve(cfg: DictConfig) -> None:
+    """What `deploy.py serve=host:port` does: load the policy as deploy does, warm it up, answer robots with its
+    chunks (remote/server.py) until Ctrl-C."""
+    host, port = parse_host_port(cfg.serve)
+    path, where = resolve_policy(cfg.policy_path, cfg.run_dir)
+    check_weights_choice(path, cfg.policy)
+    log.info("serving %s, from %s", path, where)
+    policy, train_cfg = load_for_eval(path, cfg.policy)
+    token_file = os.path.expanduser(str(cfg.policy_token_file))
+    server = PolicyServer(policy, policy_contract(train_cfg), checkpoint_meta(path, cfg.policy),
+                          token=server_token(token_file), delay_s=float(cfg.serve_delay_s))
+    log.info("robots need the token in %s (a copy at their policy_token_file)", token_file)
+    log.info("warm-up inference: %.0f ms", 1e3 * server.warm_up())
+    run_server(server, host, port, cfg.serve_ready_file)
+
+
+def deploy(cfg: DictConfig, *, stream=None) -> DeploySummary | None:
+    """What `deploy.py` does: resolve and load the policy (or connect to its server), build the env, run the
+    episodes, summarise; with `serve` set, serve the policy instead (returns None when stopped).
     `stream`: the terminal the keys are read from (default stdin)."""
     from diffusion_framework.data.replay_buffer import ReplayBuffer
     from diffusion_framework.env.factory import make_env
     from diffusion_framework.policy.loading import read_policy_config
 
+    if cfg.serve:
+        serve(cfg)
+        return None
     path, where = resolve_policy(cfg.policy_path, cfg.run_dir)
     pcfg = cfg.policy
-    if path.endswith(".safetensors") and not pcfg.use_ema:
-        raise ValueError(f"policy.use_ema=false: {path} is a policy file, which holds the eval (EMA) weights only; "
-                         "the raw weights are in the .ckpt beside it (policy_path=<...>.ckpt)")
+    if not cfg.policy_server:
+        check_weights_choice(path, pcfg)
     shown = f"{path} (-> {os.path.realpath(path)})" if os.path.islink(path) else path
-    log.info("deploying %s, from %s", shown, where)
+    log.info("deploying %s, from %s%s", shown, where,
+             f", served by {cfg.policy_server}" if cfg.policy_server else "")
     train_cfg = read_policy_config(policy_file_path(path))
     task_cfg, layouts = eval_task(train_cfg.task, cfg.case_seed)
-    shape_meta = _plain(train_cfg.task.shape_meta)
-    policy, _ = load_for_eval(path, pcfg)  # before the arm connects: a bad file moves nothing
-    checkpoint = checkpoint_meta(path, pcfg)
+    shape_meta = plain(train_cfg.task.shape_meta)
+    policy, checkpoint = open_policy(cfg, path, train_cfg)  # before the arm connects: a bad file moves nothing
     name = os.path.splitext(os.path.basename(checkpoint["checkpoint_path"]))[0]
     out_dir = str(cfg.out_dir)
-    os.makedirs(out_dir, exist_ok=True)
-    dataset_path = str(cfg.dataset_path) if cfg.record else None
-    buffer = ReplayBuffer.create_or_open(dataset_path) if dataset_path else None  # locked before the arm moves
+    buffer = None
     try:
+        os.makedirs(out_dir, exist_ok=True)
+        dataset_path = str(cfg.dataset_path) if cfg.record else None
+        buffer = ReplayBuffer.create_or_open(dataset_path) if dataset_path else None  # locked before the arm moves
         with make_env(cfg.env, task_cfg) as env:
             simulated = env.scene.simulated
             if layouts and not simulated:
                 raise ValueError(f"case_seed={layouts['case_seed']}: only the simulation (env=sim) draws layouts; "
                                  "on hardware set case_seed=null")
+            check_env_fits(policy_contract(train_cfg), env, f"policy {cfg.policy_server or path}")
             task = env.task
-            cases = [int(c) for c in _plain(cfg.cases)] if cfg.cases is not None else list(range(task.n_cases))
+            cases = [int(c) for c in plain(cfg.cases)] if cfg.cases is not None else list(range(task.n_cases))
             bad = [c for c in cases if not 0 <= c < task.n_cases]
             if bad:
                 raise ValueError(f"cases={cases}: {bad} not in 0..{task.n_cases - 1} (task {task.name})")
-            rollout = replace(rollout_config(cfg.rollout, task.time_limit_s, None, simulated=simulated),
-                              episodes_path=dataset_path)
+            rollout = replace(rollout_config(cfg.rollout, task.time_limit_s, None, simulated=simulated,
+                                             remote=bool(cfg.policy_server)), episodes_path=dataset_path)
             writer = None
             first = 0
             if buffer is not None:
@@ -499,3 +605,5 @@ def deploy(cfg: DictConfig, *, stream=None) -> DeploySummary:
     finally:
         if buffer is not None:
             buffer.close()
+        if cfg.policy_server:
+            policy.close()

@@ -16,6 +16,7 @@ from typing import Any, Callable, Iterator, List, Mapping, Optional
 
 from omegaconf import MISSING, DictConfig, OmegaConf
 
+from diffusion_framework.common.plain import plain
 from diffusion_framework.common.checks import COUNT, INDEX, check
 from diffusion_framework.common.manifest import RunManifest, policy_file_path, read_manifest, run_dir_of
 from diffusion_framework.env.config import SimEnvConfig
@@ -30,9 +31,6 @@ from diffusion_framework.eval.wandb_report import share_evaluation
 
 log = logging.getLogger(__name__)
 
-
-def _plain(node: Any) -> Any:
-    return OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node
 
 
 def run_description(manifest: RunManifest) -> dict[str, Any]:
@@ -228,19 +226,28 @@ def trial_runner(workers: int, env, make_runner: Callable[[Any], PolicyTrialRunn
         yield pool
 
 
-def rollout_config(cfg_rollout, task_time_limit_s: float, episodes_path: str, simulated: bool) -> RolloutConfig:
-    """`rollout.*` of eval_real.yaml for this task's trials; `inference_s` only where time is simulated."""
+def rollout_config(cfg_rollout, task_time_limit_s: float, episodes_path: str, simulated: bool,
+                   remote: bool = False) -> RolloutConfig:
+    """`rollout.*` of eval_real.yaml for this task's trials; `inference_s` and `network_s` only where time is
+    simulated, `network_s=measured` only for a `remote` policy (deploy.py policy_server=)."""
     rollout = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(RolloutConfig), cfg_rollout))
     if not simulated and rollout.inference_s != 0:
         raise ValueError(f"rollout.inference_s={rollout.inference_s!r} charges inference time to the simulated clock; "
                          "on hardware the policy's thinking takes real time anyway: leave it at 0")
+    if not simulated and rollout.network_s != 0:
+        raise ValueError(f"rollout.network_s={rollout.network_s!r} charges a policy server's round trip to the "
+                         "simulated clock; on hardware the network takes real time anyway: leave it at 0")
+    if rollout.network_s == "measured" and not remote:
+        raise ValueError("rollout.network_s='measured' charges the round trip measured to a policy server, and the "
+                         "policy runs here: give seconds (e.g. 0.05) to rehearse one, or deploy with policy_server=")
     return rollout.for_trials(task_time_limit_s, episodes_path)
 
 
 def optional_timing(rollout: RolloutConfig) -> dict[str, Any]:
     """Protocol entries only where they differ from the defaults (older eval dirs resume unchanged)."""
     return {k: v for k, v in (("actions_per_inference", rollout.actions_per_inference),
-                              ("inference_s", rollout.inference_s)) if v not in (None, 0.0)}
+                              ("inference_s", rollout.inference_s), ("network_s", rollout.network_s))
+            if v not in (None, 0.0)}
 
 
 @dataclass
@@ -313,7 +320,7 @@ def resolve_policy_settings(pcfg: DictConfig) -> dict[str, Any]:
 
     device = resolve_device(str(pcfg.device), key="policy.device")
     precision = resolve_precision(str(pcfg.precision), device, key="policy.precision")
-    return {**_plain(pcfg), "device": str(device), "precision": precision}
+    return {**plain(pcfg), "device": str(device), "precision": precision}
 
 
 def load_for_eval(path: str, pcfg: DictConfig) -> tuple[Any, DictConfig]:
@@ -338,7 +345,7 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     from diffusion_framework.env.factory import make_env
     from diffusion_framework.policy.loading import read_policy_config
 
-    checkpoints = find_checkpoints(cfg.run_dir, _plain(cfg.checkpoints))
+    checkpoints = find_checkpoints(cfg.run_dir, plain(cfg.checkpoints))
     eval_dir = cfg.eval_dir or os.path.join(str(cfg.run_dir), "eval")
     heldout_trials = cfg.heldout_trials
     run_dir = run_dir_of(checkpoints[0].path)
@@ -352,7 +359,7 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     task_cfg, layouts = eval_task(train_cfg.task, cfg.case_seed)
     pcfg = cfg.policy
     policy_settings = resolve_policy_settings(pcfg)  # the protocol records what ran, not `auto`
-    ballot = make_ballot(_plain(cfg.ballot), evaluators)
+    ballot = make_ballot(plain(cfg.ballot), evaluators)
     workers = workers_of(cfg, ballot)
     episodes_path = os.path.join(eval_dir, "rollouts.zarr")
     in_this_process = episodes_path if cfg.rollout.record_video and workers == 1 else None  # else: the pool's
@@ -361,18 +368,18 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
             raise ValueError(f"case_seed={layouts['case_seed']}: only the simulation (env=sim) draws layouts; "
                              "on hardware set case_seed=null")
         task = env.task
-        cases = [int(c) for c in _plain(cfg.cases)] if cfg.cases is not None else list(range(task.n_cases))
+        cases = [int(c) for c in plain(cfg.cases)] if cfg.cases is not None else list(range(task.n_cases))
         bad = [c for c in cases if not 0 <= int(c) < task.n_cases]
         if bad:
             raise ValueError(f"cases={cases}: {bad} not in 0..{task.n_cases - 1} (task {task.name})")
         rollout = rollout_config(cfg.rollout, task.time_limit_s, episodes_path, simulated=env.scene.simulated)
-        protocol = {"seed": int(cfg.seed), "ballot": ballot_protocol(_plain(cfg.ballot)), "policy": policy_settings,
+        protocol = {"seed": int(cfg.seed), "ballot": ballot_protocol(plain(cfg.ballot)), "policy": policy_settings,
                     "time_limit_s": rollout.time_limit_s, "latency_s": rollout.latency_s,
                     **optional_timing(rollout),
-                    "env": _plain(cfg.env),
+                    "env": plain(cfg.env),
                     **optional_protocol(heldout_trials, layouts, judges_own_data, arranges_own_data)}
         make_runner = functools.partial(policy_runner, load=functools.partial(load_for_eval, pcfg=pcfg),
-                                        rollout=rollout, shape_meta=_plain(train_cfg.task.shape_meta),
+                                        rollout=rollout, shape_meta=plain(train_cfg.task.shape_meta),
                                         stop_key=cfg.stop_key, arranger=arranger)
         log.info("evaluating %d checkpoints x %d cases x %d trials into %s%s", len(checkpoints), len(cases),
                  cfg.n_trials, eval_dir, f" with {workers} worker processes" if workers > 1 else "")
