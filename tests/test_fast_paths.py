@@ -67,10 +67,15 @@ def buffer(tmp_path_factory) -> str:
     return make_buffer(tmp_path_factory.mktemp("fast") / "a.zarr", n_episodes=4, seed=0)
 
 
+# One ResNet stage shared by both cameras: the same kinds of layers (conv, batch norm, pooling, the UNet) in a
+# graph small enough to compile in a fraction of the four-stage encoder's minutes.
+SMALL_GRAPH = ["encoder.stages=1", "encoder.share_rgb_model=true"]
+
+
 def steps_of(buffer: str, tmp_path, name: str, *overrides: str, n_steps: int = 3):
     """The losses of `n_steps` training steps on the buffer's first batches, and what the steps changed
     in the weights."""
-    ws = train_workspace([*tiny_overrides([buffer]), *overrides], tmp_path / name)
+    ws = train_workspace([*tiny_overrides([buffer]), *SMALL_GRAPH, *overrides], tmp_path / name)
     ws.setup()
     ws.model.train()
     before = {k: v.detach().float().clone() for k, v in ws.model.state_dict().items()}
