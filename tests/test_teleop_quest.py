@@ -2,7 +2,6 @@
 buttons), the live adb path with adbutils faked at its API, calibration, collect.py end to end."""
 import logging
 import os
-import shutil
 import subprocess
 import sys
 import threading
@@ -14,7 +13,7 @@ import pytest
 from hydra.utils import instantiate
 
 from diffusion_framework.common.optional import MissingExtraError
-from diffusion_framework.common.paths import CONF_DIR
+from diffusion_framework.common.paths import CONF_DIR, LAB_ENV
 from diffusion_framework.common.rotation import matrix_to_rotvec, rotation_distance, rotvec_to_matrix
 from diffusion_framework.configs import compose_config
 from diffusion_framework.data.replay_buffer import ReplayBuffer
@@ -367,7 +366,7 @@ def test_bad_config_values_are_named():
         teleop("adb", hand="middle")
 
 
-def test_calibration_maps_the_push_onto_x_and_is_loaded_by_composing(tmp_path):
+def test_calibration_maps_the_push_onto_x_and_is_loaded_by_composing(tmp_path, monkeypatch):
     """Hold still 0.6 s, push 15 cm along the robot's +x (and a little up), press A: the stored rotation
     maps the push onto +x and the headset's up onto +z; conf/teleop/quest.yaml loads it for the rig."""
     yaw = rotvec_to_matrix([0, 0, 0.7])
@@ -378,16 +377,18 @@ def test_calibration_maps_the_push_onto_x_and_is_loaded_by_composing(tmp_path):
     lines = frames(0.0, 0.6, transform(rest))
     lines += [line(0.6 + 0.4 * s, message(transform(rest + s * push))) for s in np.linspace(0, 1, 21)]
     lines += frames(1.02, 1.12, transform(rest + push), pressed=("A",))
-    conf = tmp_path / "conf"
-    shutil.copytree(CONF_DIR, conf)
-    quest.main(["calibrate", "lab", "--source", write(tmp_path, lines), "--conf-dir", str(conf)])
-    cfg = compose_config("collect", ["operator=t", "teleop=quest", "teleop/quest_calibration=lab"], config_dir=str(conf))
+    lab = tmp_path / "lab"
+    monkeypatch.setenv(LAB_ENV, str(lab))
+    quest.main(["calibrate", "lab1", "--source", write(tmp_path, lines)])
+    assert (lab / "teleop" / "quest_calibration" / "lab1.yaml").is_file()
+    assert not os.path.exists(os.path.join(CONF_DIR, "teleop", "quest_calibration"))  # the tracked conf/ stays
+    cfg = compose_config("collect", ["operator=t", "teleop=quest", "teleop/quest_calibration=lab1"])
     loaded = np.array(cfg.teleop.headset_to_base, float)
     np.testing.assert_allclose(loaded, truth, atol=1e-5)
     levelled = push - push[1] * np.array([0, 1.0, 0])
     np.testing.assert_allclose(loaded @ levelled / np.linalg.norm(levelled), [1, 0, 0], atol=1e-5)
     np.testing.assert_allclose(loaded @ [0, 1.0, 0], [0, 0, 1], atol=1e-9)
-    default_cfg = compose_config("collect", ["operator=t", "teleop=quest"], config_dir=str(conf))
+    default_cfg = compose_config("collect", ["operator=t", "teleop=quest"])
     assert default_cfg.teleop.headset_to_base == QuestTeleopConfig().headset_to_base  # no default.yaml there
 
 

@@ -7,12 +7,12 @@ defaults:
   - /robot@robot: null               # or robot@env.robot=ur on the command line (conf/robot/ur.yaml)
   - /camera@cameras: realsense        # or: /camera@cameras: opencv
   - _self_
-  - optional latency: measured        # conf/env/latency/measured.yaml, written by python -m diffusion_framework.env.calibrate
+  - optional latency: measured        # lab/env/latency/measured.yaml (the lab directory), written by python -m diffusion_framework.env.calibrate
 
 robot:
   _target_: ???           # your Robot subclass (connect/get_state/command/stop/close)
 
-latency:                  # measure them: python -m diffusion_framework.env.calibrate (writes conf/env/latency/measured.yaml)
+latency:                  # measure them: python -m diffusion_framework.env.calibrate (writes lab/env/latency/measured.yaml)
   robot_action_s: 0.1     # command this much before an action's due time (controller delay)
 # home.pose: where the arm waits before every episode and trial, [x, y, z, rx, ry, rz] (TCP pose, robot
 # base frame), e.g. env.home.pose=[0.0,0.0,0.25,3.1416,0.0,0.0]; unset: no homing. Speeds, tolerances: HomeConfig

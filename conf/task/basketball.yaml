@@ -16,7 +16,7 @@ n_cases: 2
 time_limit_s: 25
 sim:
   task: basketball
-paper:                        # Table I (/work/shared/paper/table1_tasks.csv)
+paper:                        # the paper's Table I
   n_demos: 100
   n_cases: 2
   avg_length_s: 22.07

@@ -14,7 +14,7 @@ shape_meta:
   action: {shape: [7]}
 n_cases: 10
 time_limit_s: 40
-paper:                        # Table I (shared/paper/table1_tasks.csv)
+paper:                        # the paper's Table I
   n_demos: 330
   n_cases: 10
   avg_length_s: 24.02

@@ -16,7 +16,7 @@ n_cases: 10
 time_limit_s: 40              # the scripted expert takes 19 s on average (26 s at most in 200 episodes)
 sim:
   task: cup_stack
-paper:                        # Table I (/work/shared/paper/table1_tasks.csv)
+paper:                        # the paper's Table I
   n_demos: 200
   n_cases: 10
   avg_length_s: 28.49

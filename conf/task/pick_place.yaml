@@ -14,7 +14,7 @@ shape_meta:
   action: {shape: [7]}        # target eef pose (x y z ox oy oz) + gripper PWM
 n_cases: 10                   # the task's cases (initial layouts), on hardware as in the simulation
 time_limit_s: 25              # an episode or trial ends after this long
-paper:                        # Table I (shared/paper/table1_tasks.csv)
+paper:                        # the paper's Table I
   n_demos: 280
   n_cases: 10
   avg_length_s: 16.35

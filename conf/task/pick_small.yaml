@@ -15,7 +15,7 @@ shape_meta:
   action: {shape: [7]}        # target eef pose (x y z ox oy oz) + gripper PWM
 n_cases: 6                    # the paper's cases (initial layouts)
 time_limit_s: 25              # an episode or trial ends after this long (~2x the expert's episode)
-paper:                        # Table I (shared/paper/table1_tasks.csv)
+paper:                        # the paper's Table I
   n_demos: 60
   n_cases: 6
   avg_length_s: 11.93

@@ -16,7 +16,7 @@ n_cases: 10
 time_limit_s: 50
 sim:
   task: ring_toss
-paper:                        # Table I (/work/shared/paper/table1_tasks.csv)
+paper:                        # the paper's Table I
   n_demos: 100
   n_cases: 10
   avg_length_s: 40.28

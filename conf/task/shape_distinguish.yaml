@@ -16,7 +16,7 @@ n_cases: 10
 time_limit_s: 25              # the scripted expert takes 10 s on average (14 s at most in 200 episodes)
 sim:
   task: shape_distinguish
-paper:                        # Table I (/work/shared/paper/table1_tasks.csv)
+paper:                        # the paper's Table I
   n_demos: 120
   n_cases: 10
   avg_length_s: 12.73

@@ -6,4 +6,4 @@
 defaults:
   - /schema/teleop/quest@_here_
   - _self_
-  - optional quest_calibration: default   # conf/teleop/quest_calibration/default.yaml, or teleop/quest_calibration=RIG
+  - optional quest_calibration: default   # lab/teleop/quest_calibration/default.yaml, or teleop/quest_calibration=RIG

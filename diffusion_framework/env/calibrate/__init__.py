@@ -8,8 +8,9 @@ robot state and every camera are sampled every few milliseconds. The robot's com
 when the reported position is halfway, less when the commanded motion itself is halfway (so it
 includes the arm's own tracking lag: the simulated arm alone shows ~18 ms); a camera's latency
 is when its image change is halfway to its final value, counted in receipt time, less when the
-reported position was. The medians over the moves go to `conf/env/latency/measured.yaml` (on
-hardware; `out=<file>` elsewhere), which `conf/env/real.yaml` loads when it exists. The command is
+reported position was. The medians over the moves go to the lab directory's `env/latency/measured.yaml`
+(`lab/`, or `$DIFFUSION_FRAMEWORK_LAB`; on hardware; `out=<file>` elsewhere), which `conf/env/real.yaml` loads
+when it exists. The command is
 `__main__.py`'s: it composes collect.yaml, so it sits above the schema registry; this module is the measurement.
 """
 from __future__ import annotations
@@ -19,12 +20,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from diffusion_framework.common.paths import CONF_DIR
+from diffusion_framework.common.paths import lab_dir
 from diffusion_framework.data.contract import POSITION
 from diffusion_framework.env.safety import clamp_target
 
 CROSSING_FRACTION = 0.5  # midpoints: less sensitive than onsets to how image change grows with motion
-MEASURED_LATENCY_FILE = os.path.join(CONF_DIR, "env", "latency", "measured.yaml")
+
+
+def measured_latency_file() -> str:
+    """Where the rig's measured latencies go: the lab directory's env/latency/measured.yaml."""
+    return os.path.join(lab_dir(), "env", "latency", "measured.yaml")
 
 
 @dataclass

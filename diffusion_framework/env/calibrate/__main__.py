@@ -8,7 +8,7 @@ import sys
 
 from diffusion_framework.common.atomic import write_atomically
 from diffusion_framework.configs import compose_config
-from diffusion_framework.env.calibrate import MEASURED_LATENCY_FILE, LatencyEstimate, measure_latency
+from diffusion_framework.env.calibrate import LatencyEstimate, measure_latency, measured_latency_file
 from diffusion_framework.env.factory import make_env
 
 
@@ -22,7 +22,7 @@ def main(argv: list[str] | None = None) -> LatencyEstimate:
         env.home()  # hardware: where the arm is free to move; the sim has no home pose and resets
         env.reset(case=0, seed=0)
         estimate = measure_latency(env)
-        out = out or (None if env.scene.simulated else MEASURED_LATENCY_FILE)
+        out = out or (None if env.scene.simulated else measured_latency_file())
     if out:
         write_atomically(out, estimate.as_config())
     print(f"robot command latency {estimate.robot_action_s * 1e3:.1f} ms; cameras: "  # noqa: T201 - the CLI's result

@@ -17,7 +17,7 @@ Buttons (configurable; also printed by `QuestTeleop.help()`):
 
 `capture` records the live stream (Ctrl-C ends it) for `teleop.source=OUT.txt`; `calibrate` asks you
 to hold the controller still, push it along the robot's +x and press A, and writes the headset-to-base
-rotation to conf/teleop/quest_calibration/RIG.yaml (`teleop/quest_calibration=RIG` loads it; `default`
+rotation to lab/teleop/quest_calibration/RIG.yaml (`teleop/quest_calibration=RIG` loads it; `default`
 is loaded when it exists); `install` puts the oculus_reader APK on the headset (`pm install -r -t`).
 """
 from __future__ import annotations
@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from diffusion_framework.common.atomic import write_atomically
-from diffusion_framework.common.paths import CONF_DIR
+from diffusion_framework.common.paths import lab_dir
 from diffusion_framework.common.rotation import matrix_to_rotvec
 from diffusion_framework.env.robots.base import GripperPWM, RobotState
 from diffusion_framework.env.teleop.base import ClutchedPoseMapper, Teleop, TeleopCommand, TeleopEvent
@@ -189,9 +189,9 @@ def _push_rotation(rest: np.ndarray, end: np.ndarray, still_m: float, min_push_m
     return np.stack([x, np.cross(HEADSET_UP, x), HEADSET_UP])  # rows: the base axes in headset coordinates
 
 
-def write_calibration(rotation: np.ndarray, rig: str, conf_dir: str) -> str:
-    """Write `teleop.headset_to_base` for `rig` under `conf_dir`, where conf/teleop/quest.yaml loads it."""
-    path = os.path.join(conf_dir, "teleop", "quest_calibration", f"{rig}.yaml")
+def write_calibration(rotation: np.ndarray, rig: str, lab: str) -> str:
+    """Write `teleop.headset_to_base` for `rig` under the lab directory `lab`, where conf/teleop/quest.yaml loads it."""
+    path = os.path.join(lab, "teleop", "quest_calibration", f"{rig}.yaml")
     rows = "\n".join(f"  - [{', '.join(f'{v:.6f}' for v in row)}]" for row in rotation)
     return write_atomically(path, f"# @package teleop\n# Written by python -m diffusion_framework.env.teleop.quest "
                                   f"calibrate {rig}\nheadset_to_base:\n{rows}\n")
@@ -212,7 +212,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--source", default="adb", help="calibrate: adb or a capture file")
     parser.add_argument("--serial", default=None)
     parser.add_argument("--address", default=None, help="ip:port of the Quest over Wi-Fi")
-    parser.add_argument("--conf-dir", default=None, help="default: the repository's conf/")
+    parser.add_argument("--lab-dir", default=None, help="default: lab/ (or $DIFFUSION_FRAMEWORK_LAB)")
     args = parser.parse_args(argv)
     if args.command == "install":
         install_apk(args.target, args.serial, args.address)
@@ -226,7 +226,7 @@ def main(argv: list[str] | None = None) -> None:
     print(CALIBRATE_PROMPT)  # noqa: T201
     rotation = calibrate_headset(parse_samples(_lines(args, stop)))
     stop.set()
-    print(f"headset_to_base written to {write_calibration(rotation, args.target, args.conf_dir or CONF_DIR)}")  # noqa: T201
+    print(f"headset_to_base written to {write_calibration(rotation, args.target, args.lab_dir or lab_dir())}")  # noqa: T201
 
 
 def _capture(lines, path: str) -> None:
@@ -247,7 +247,7 @@ class QuestTeleopConfig:
     by `serial`, the only device, or `address` ip:port over Wi-Fi) or a capture file replayed at its
     recorded timing. `hand`: right or left controller. `headset_to_base`: rows are the robot's base
     axes in the headset's frame (default: the operator stands behind the robot facing its +x;
-    conf/teleop/quest_calibration/<rig>.yaml overrides it). Controller motion is scaled by
+    lab/teleop/quest_calibration/<rig>.yaml overrides it). Controller motion is scaled by
     `translation_scale`; each tick's target moves at most `max_step_m` / `max_step_rad`. The trigger's
     travel across `trigger_range` closes the gripper. No data for `stale_s`: the arm holds."""
 
