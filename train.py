@@ -2,7 +2,6 @@
 import hydra
 from omegaconf import DictConfig
 
-import workspaces.base_workspace  # noqa: F401  (registers the run-dir resolver before Hydra starts)
 from diffusion_framework.configs import register_configs, validate
 
 register_configs()  # the typed schemas conf/ builds on

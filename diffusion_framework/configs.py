@@ -16,6 +16,7 @@ from dataclasses import fields
 
 from hydra import compose, initialize_config_dir
 from hydra.core.config_store import ConfigStore
+from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.errors import ConfigCompositionException
 from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
 
@@ -72,6 +73,27 @@ SCHEMAS = {
 }
 VALIDATED = (*SCHEMAS["train"].values(), *SCHEMAS["eval"].values(), *SCHEMAS["main"].values())
 _UNSET = object()
+
+
+def task_names_from_overrides(overrides: list[str] | ListConfig | None) -> list[str] | None:
+    """The tasks of a `task=[a,b]` command-line override, or None if `task` is not a list."""
+    for override in OverridesParser.create().parse_overrides(list(overrides or [])):
+        if override.key_or_group == "task":
+            value = override.value()
+            return [str(v) for v in value] if isinstance(value, list) else None
+    return None
+
+
+def task_tag(overrides: list[str] | ListConfig | None, default: str) -> str:
+    """Run-dir name of the task(s): `default`, or `a+b` for `task=[a,b]`."""
+    names = task_names_from_overrides(overrides)
+    return "+".join(names) if names else default
+
+
+# train.yaml's run dir names its task(s); registered on import, so whatever composes (an entry point, a
+# SLURM job unpickling its launcher, a test) has it before Hydra starts
+if not OmegaConf.has_resolver("df_task_tag"):
+    OmegaConf.register_new_resolver("df_task_tag", task_tag)
 
 
 def register_configs() -> None:

@@ -8,29 +8,9 @@ from typing import Any
 import numpy as np
 import torch
 from hydra.core.hydra_config import HydraConfig
-from hydra.core.override_parser.overrides_parser import OverridesParser
-from omegaconf import DictConfig, ListConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf
 
 from diffusion_framework.common.checkpoint import copy_checkpoint, load_checkpoint, save_checkpoint
-
-
-def task_names_from_overrides(overrides: list[str] | ListConfig | None) -> list[str] | None:
-    """The tasks of a `task=[a,b]` command-line override, or None if `task` is not a list."""
-    for override in OverridesParser.create().parse_overrides(list(overrides or [])):
-        if override.key_or_group == "task":
-            value = override.value()
-            return [str(v) for v in value] if isinstance(value, list) else None
-    return None
-
-
-def task_tag(overrides: list[str] | ListConfig | None, default: str) -> str:
-    """Run-dir name of the task(s): `default`, or `a+b` for `task=[a,b]`."""
-    names = task_names_from_overrides(overrides)
-    return "+".join(names) if names else default
-
-
-if not OmegaConf.has_resolver("df_task_tag"):
-    OmegaConf.register_new_resolver("df_task_tag", task_tag)
 
 
 def seed_everything(seed: int) -> None:

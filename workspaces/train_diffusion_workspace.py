@@ -30,8 +30,8 @@ from diffusion_framework.model.ema import EMA
 from diffusion_framework.policy.diffusion_policy import DiffusionPolicy
 from diffusion_framework.policy.loading import write_policy_file
 from diffusion_framework.policy.parts import make_policy
-from workspaces.base_workspace import (BaseWorkspace, get_rng_state, seed_everything, set_rng_state,
-                                       task_names_from_overrides)
+from diffusion_framework.configs import task_names_from_overrides
+from workspaces.base_workspace import BaseWorkspace, get_rng_state, seed_everything, set_rng_state
 
 log = logging.getLogger(__name__)
 

@@ -28,7 +28,6 @@ from omegaconf import OmegaConf
 # A job process unpickles this module's launcher first, then the ConfigStore it carries: what train.py
 # imports before Hydra starts comes first here too (the typed schemas, the run-dir resolver df_task_tag).
 import diffusion_framework.configs  # noqa: E402, F401
-import workspaces.base_workspace  # noqa: E402, F401
 
 from hydra_plugins.hydra_submitit_launcher import submitit_launcher
 
