@@ -30,3 +30,18 @@ def rng() -> np.random.Generator:
 def repo_root() -> str:
     return REPO_ROOT
 
+
+
+@pytest.fixture
+def stops(monkeypatch) -> list:
+    """How often the simulated arm was told to stop (the real stop runs): one entry per call."""
+    from diffusion_framework.env.robots.sim_robot import SimRobot
+
+    calls = []
+    real = SimRobot.stop
+
+    def stop(self):
+        calls.append(1)
+        return real(self)
+    monkeypatch.setattr(SimRobot, "stop", stop)
+    return calls

@@ -19,7 +19,6 @@ from test_configs import _leaves, _schema_defaults
 
 from diffusion_framework.configs import CONF_DIR, SCHEMAS, compose_config
 from diffusion_framework.data.replay_buffer import ReplayBuffer
-from diffusion_framework.env.robots.sim_robot import SimRobot
 from diffusion_framework.env.safety import UnsafeActionError
 from diffusion_framework.eval import deploy as deploy_mod
 from diffusion_framework.eval.deploy import DeployConfig, deploy, file_sha256, resolve_policy
@@ -75,17 +74,6 @@ def _at_the_boundary(monkeypatch, **kwargs):
     return made
 
 
-@pytest.fixture
-def stops(monkeypatch):
-    """How often the simulated arm was told to stop (the real stop runs)."""
-    calls = []
-    real = SimRobot.stop
-
-    def stop(self):
-        calls.append(1)
-        return real(self)
-    monkeypatch.setattr(SimRobot, "stop", stop)
-    return calls
 
 
 def test_two_recorded_sim_episodes_are_policy_rollouts_that_train_py_and_the_data_tools_read(tiny_run, tmp_path):

@@ -26,7 +26,6 @@ from safetensors.torch import save_file
 from diffusion_framework.configs import compose_config
 from diffusion_framework.data.replay_buffer import ReplayBuffer
 from diffusion_framework.env.env import TaskInfo
-from diffusion_framework.env.robots.sim_robot import SimRobot
 from diffusion_framework.eval import deploy as deploy_mod
 from diffusion_framework.eval.deploy import deploy
 from diffusion_framework.eval.evaluate import load_for_eval, rollout_config
@@ -339,17 +338,6 @@ def test_network_s_is_checked_and_charged_only_where_time_is_simulated(tiny_run,
 
 
 # ---- a server that goes away -----------------------------------------------------------------------
-@pytest.fixture
-def stops(monkeypatch):
-    calls = []
-    real = SimRobot.stop
-
-    def stop(self):
-        calls.append(1)
-        return real(self)
-    monkeypatch.setattr(SimRobot, "stop", stop)
-    return calls
-
 
 @pytest.mark.parametrize("how", ["killed", "hung"])
 def test_a_server_lost_mid_episode_stops_the_arm_and_loses_only_that_episode(tiny_run, tmp_path, monkeypatch,
@@ -419,8 +407,14 @@ def test_the_handshake_refuses_a_second_robot_while_one_is_served(server):
     with server.connect():
         with pytest.raises(PolicyServerError, match="refused this robot: busy: serving 127.0.0.1:"):
             server.connect()
-    with server.connect():  # free again once the first one left
-        pass
+    deadline = time.time() + 10  # free again once the server has seen the first one leave
+    while True:
+        try:
+            with server.connect():
+                break
+        except PolicyServerError as err:
+            assert "busy" in str(err) and time.time() < deadline, err
+            time.sleep(0.1)
 
 
 def test_a_robot_without_the_token_learns_nothing_and_the_server_makes_a_private_one(tiny_run, server, tmp_path):
