@@ -203,39 +203,49 @@ def _franka_env(host: str, tmp_path, *overrides: str):
     return make_env(cfg.env, cfg.task, replay_buffer_path=str(tmp_path / "episodes.zarr"))
 
 
+def _realtime(robot, seconds: float = 0.4) -> float:
+    """franky-sim's simulated seconds per wall second, over `seconds`: below 1 on a loaded machine."""
+    sim0, wall0 = robot._robot.state.time.to_sec(), time.time()
+    time.sleep(seconds)
+    return (robot._robot.state.time.to_sec() - sim0) / (time.time() - wall0)
+
+
 @pytest.mark.franky_sim
 def test_franky_sim_the_robot_contract(franky_sim):
     """Connect; the state is finite and moves; a target 5 cm away is within 10 mm at its at_time
-    (and 4 mm 0.5 s later); the hand follows the PWM; stop holds the arm."""
+    (and 4 mm 0.5 s later); the hand follows the PWM; stop holds the arm. On a loaded machine the
+    simulation runs slower than the wall clock the targets are timed on: the arm then lags its
+    setpoints by 1/realtime times as much wall time, so the error allowed at at_time and the waits
+    are scaled by that factor (the simulated arm gets the simulated time a real one would)."""
     host, cpu_s = franky_sim
     robot = FrankaRobot(host=host, realtime_kernel=False)
     robot.connect()
     try:
-        start, cpu0, wall0, sim0 = robot.get_state(), cpu_s(), time.time(), robot._robot.state.time.to_sec()
+        realtime = _realtime(robot)
+        assert realtime > 0.2, f"franky-sim ran at {realtime:.2f}x real time: too loaded a machine to time an arm"
+        slack = 1.0 / min(realtime, 1.0)
+        start, cpu0, wall0 = robot.get_state(), cpu_s(), time.time()
         assert np.all(np.isfinite(start.eef_pose)) and abs(start.timestamp - time.time()) < 0.1
         target = start.eef_pose + [0.04, 0.02, -0.02, 0, 0, 0]
         at_time = time.time() + 1.0
         robot.command(target, 1000.0, at_time)
         time.sleep(at_time - time.time())
         at_due = robot.get_state().eef_pose
-        time.sleep(0.5)
+        time.sleep(0.5 * slack)
         settled = robot.get_state().eef_pose
         error_mm = [1e3 * np.linalg.norm(p[:3] - target[:3]) for p in (at_due, settled)]
-        realtime = (robot._robot.state.time.to_sec() - sim0) / (time.time() - wall0)
         print(f"tracking error at at_time {error_mm[0]:.1f} mm, 0.5 s later {error_mm[1]:.1f} mm, server CPU "
               f"{(cpu_s() - cpu0) / (time.time() - wall0):.2f} cores, simulated s per wall s {realtime:.2f}")
-        if realtime < 0.7:  # the arm's 1 kHz loop is slower than the clock its targets are timed on
-            pytest.skip(f"franky-sim ran at {realtime:.2f}x real time (a loaded machine): too slow to time a target")
-        assert error_mm[0] < 10 and error_mm[1] < 4 and rotation_distance(settled[3:], target[3:]) < 0.02
+        assert error_mm[0] < 10 * slack and error_mm[1] < 4 and rotation_distance(settled[3:], target[3:]) < 0.02
         for pwm, closure in ((2000.0, 1.0), (1500.0, 0.5), (1000.0, 0.0)):
             robot.command(settled, pwm, time.time() + 0.1)
-            time.sleep(1.5)
+            time.sleep(1.5 * slack)
             assert robot.pwm.to_closure(robot.get_state().gripper_pwm) == pytest.approx(closure, abs=0.05)
         robot.command(settled + [0.0, -0.05, 0.0, 0, 0, 0], 1000.0, time.time() + 1.0)
         time.sleep(0.3)
         robot.stop()
         stopped = robot.get_state().eef_pose
-        time.sleep(0.8)
+        time.sleep(0.8 * slack)
         assert np.linalg.norm(robot.get_state().eef_pose[:3] - stopped[:3]) < 0.006  # no further toward the target
     finally:
         robot.close()
