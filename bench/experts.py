@@ -21,7 +21,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from diffusion_framework.configs import compose_config  # noqa: E402
 from diffusion_framework.env.factory import make_world  # noqa: E402
 from diffusion_framework.eval.vpr import wilson_interval  # noqa: E402
-from diffusion_framework.experiments.table1 import TASKS  # noqa: E402
+from diffusion_framework.studies.table1 import TASKS  # noqa: E402
 from diffusion_framework.sim.world import run_expert_episode  # noqa: E402
 
 FIRST_SEED = 1000

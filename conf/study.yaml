@@ -1,8 +1,8 @@
 # Run one of the paper's experiments end to end: collect -> train -> evaluate -> its table.
-#   python -m diffusion_framework.experiments study=table1_small          # CPU-small: runs on 2 cores
-#   python -m diffusion_framework.experiments study=table1                # the paper's sizes (a GPU)
-#   python -m diffusion_framework.experiments study=camera_placement_small dry_run=true   # the commands only
-#   python -m diffusion_framework.experiments study=table1_small 'study.tasks=[pick_place]'
+#   python -m diffusion_framework.studies study=table1_small          # CPU-small: runs on 2 cores
+#   python -m diffusion_framework.studies study=table1                # the paper's sizes (a GPU)
+#   python -m diffusion_framework.studies study=camera_placement_small dry_run=true   # the commands only
+#   python -m diffusion_framework.studies study=table1_small 'study.tasks=[pick_place]'
 # Re-running a study resumes it; studies at one scale share their buffers and runs.
 defaults:
   - study: ???

@@ -25,8 +25,8 @@ from diffusion_framework.env.cameras.rigs import OpenCVCameraRig, RealSenseCamer
 from diffusion_framework.env.collection import CollectConfig
 from diffusion_framework.env.config import RealEnvConfig, SimEnvConfig
 from diffusion_framework.env.robots.franka import FrankaConfig
-from diffusion_framework.env.robots.sim_robot import SimArm
-from diffusion_framework.env.robots.ur import URArm
+from diffusion_framework.env.robots.sim_robot import SimArmConfig
+from diffusion_framework.env.robots.ur import URArmConfig
 from diffusion_framework.env.task_config import TaskConfig
 from diffusion_framework.env.teleop.keyboard import KeyboardTeleopConfig
 from diffusion_framework.env.teleop.quest import QuestTeleopConfig
@@ -34,11 +34,11 @@ from diffusion_framework.env.teleop.scripted import ScriptedTeleopConfig
 from diffusion_framework.env.teleop.spacemouse import SpaceMouseTeleopConfig
 from diffusion_framework.eval.ballot import SimBallotConfig, TerminalBallotConfig, WebBallotConfig
 from diffusion_framework.eval.deploy import DeployConfig
-from diffusion_framework.experiments.camera_placement import CameraPlacement
-from diffusion_framework.experiments.demo_scaling import DemoScaling
-from diffusion_framework.experiments.multitask_finetune import MultitaskFinetune
-from diffusion_framework.experiments.scale import Scale
-from diffusion_framework.experiments.table1 import Table1
+from diffusion_framework.studies.camera_placement import CameraPlacement
+from diffusion_framework.studies.demo_scaling import DemoScaling
+from diffusion_framework.studies.multitask_finetune import MultitaskFinetune
+from diffusion_framework.studies.scale import Scale
+from diffusion_framework.studies.table1 import Table1
 from diffusion_framework.eval.evaluate import EvalPolicyConfig, EvalRealConfig
 from diffusion_framework.eval.rollout import RolloutConfig
 from diffusion_framework.eval.wandb_report import EvalLoggingConfig
@@ -53,7 +53,7 @@ from diffusion_framework.train_config import TrainConfig
 
 SCHEMAS = {
     "env": {"sim": SimEnvConfig, "real": RealEnvConfig},
-    "robot": {"sim": SimArm, "franka": FrankaConfig, "ur": URArm},
+    "robot": {"sim": SimArmConfig, "franka": FrankaConfig, "ur": URArmConfig},
     "camera": {"sim": SimCameraRig, "opencv": OpenCVCameraRig, "realsense": RealSenseCameraRig},
     "teleop": {"scripted": ScriptedTeleopConfig, "keyboard": KeyboardTeleopConfig,
                "spacemouse": SpaceMouseTeleopConfig, "quest": QuestTeleopConfig},

@@ -20,7 +20,7 @@ from diffusion_framework.configs import compose_config
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 HYDRA_MAINS = {"train.py": "train", "collect.py": "collect", "eval_real.py": "eval_real", "deploy.py": "deploy",
-               "-m diffusion_framework.experiments": "study",
+               "-m diffusion_framework.studies": "study",
                "-m diffusion_framework.env.calibrate": "collect"}  # calibrate composes collect.yaml's env
 ARGPARSE_MODULES = ("diffusion_framework.data", "diffusion_framework.eval.report", "diffusion_framework.env.teleop.quest")
 SHELL = re.compile(r"[;|$`]|&&|\bfor\b|\bdo\b|\bdone\b")

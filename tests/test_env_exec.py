@@ -8,7 +8,7 @@ from diffusion_framework.common.clock import SimClock
 from diffusion_framework.data.replay_buffer import ReplayBuffer
 from diffusion_framework.env import make_env
 from diffusion_framework.env.cameras.base import Camera, Frame
-from diffusion_framework.env.recorder import TickSink
+from diffusion_framework.env.tick_sinks import TickSink
 from diffusion_framework.env.safety import SafetyLimits, UnsafeActionError
 from helpers_env import ManualTime, compose_collect, make_fake_env, ramp
 
@@ -283,7 +283,7 @@ def test_each_tick_goes_once_to_every_sink_and_a_discard_reaches_them_all():
 def test_camera_videos_stream_each_kept_tick_and_leave_nothing_when_discarded(tmp_path):
     import av
 
-    from diffusion_framework.env.recorder import Tick
+    from diffusion_framework.env.tick_sinks import Tick
     from diffusion_framework.eval.recording import CameraVideos
 
     def tick(k):

@@ -1,9 +1,9 @@
-"""Every adapter we ship passes the Robot contract (diffusion_framework.env.robots.contract): the test
+"""Every adapter we ship passes the Robot contract (diffusion_framework.env.robots.conformance): the test
 FakeArm, the simulated arm, and the UR adapter on its faked RTDE."""
 import pytest
 
 from diffusion_framework.common.clock import SimClock, WallClock
-from diffusion_framework.env.robots.contract import check_robot_contract
+from diffusion_framework.env.robots.conformance import check_robot_contract
 from helpers_devices import FakeURArm
 from helpers_env import FakeArm, ManualTime, sim_world
 from test_ur_robot import ur  # noqa: F401 - the fixture building the UR adapter on its fakes

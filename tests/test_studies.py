@@ -1,4 +1,4 @@
-"""The paper's experiments as studies (python -m diffusion_framework.experiments study=<name>): every
+"""The paper's experiments as studies (python -m diffusion_framework.studies study=<name>): every
 stage command a study plans is a valid config of its script, a small study really runs collect ->
 train -> evaluate and resumes without redoing anything, and a failed stage is reported, not hidden."""
 from __future__ import annotations
@@ -13,9 +13,9 @@ from omegaconf import OmegaConf
 
 from diffusion_framework.configs import compose_config, compose_with_choices
 from diffusion_framework.eval.report import table1, table1_markdown
-from diffusion_framework.experiments.runner import Runner, StageFailed, task_facts
-from diffusion_framework.experiments.scale import Scale
-from diffusion_framework.experiments.tables import vpr_cell
+from diffusion_framework.studies.runner import Runner, StageFailed, task_facts
+from diffusion_framework.studies.scale import Scale
+from diffusion_framework.studies.tables import vpr_cell
 from helpers_train import REPO_ROOT
 
 STUDIES = ["table1", "demo_scaling", "multitask_finetune", "camera_placement"]
@@ -147,7 +147,10 @@ def test_cells_and_the_operator_split_of_table1():
                         "true_success": {"success": 0.75, "positives": 3, "n": 4}}}
     assert vpr_cell(summary) == "0.50 (2/4), true 3/4" and vpr_cell(None) == "-"
     heldout = {**summary, "best_heldout": {"true_success": {"success": 0.6, "positives": 3, "n": 5}}}
-    assert vpr_cell(heldout) == "0.50 (2/4), true 3/4; held-out true 0.60 (3/5)"
+    assert vpr_cell(heldout) == "0.50 (2/4), true 3/4; held-out true 0.60 (3/5)"  # a summary without intervals
+    heldout["best_heldout"] = {"vpr": 0.4, "positives": 2, "n": 5, "true_success": {
+        "success": 0.6, "positives": 3, "n": 5, "ci_low": 0.231, "ci_high": 0.882}}
+    assert vpr_cell(heldout) == "0.50 (2/4), true 3/4; held-out true 0.60 (3/5) [0.23, 0.88], VPR 0.40 (2/5)"
     runs = [{**summary, "operators": ["alice"]}, {**summary, "operators": ["bob"],
                                                    "best": {**summary["best"], "vpr": 0.25}}]
     assert len(table1(runs)) == 1  # one cell: the best of the two
@@ -156,7 +159,7 @@ def test_cells_and_the_operator_split_of_table1():
 
 
 def run_study(tmp_path, *overrides: str) -> str:
-    argv = [sys.executable, "-m", "diffusion_framework.experiments", f"root={tmp_path / 'out'}",
+    argv = [sys.executable, "-m", "diffusion_framework.studies", f"root={tmp_path / 'out'}",
             f"data_root={tmp_path / 'data'}", "study.scale.max_cases=1", "study.scale.demo_fraction=0.01",
             "study.scale.train=['experiment=cpu_small','training.max_steps=2','training.checkpoint_every=1000',"
             "'training.val_every=100']",

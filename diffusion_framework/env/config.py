@@ -48,7 +48,7 @@ class EnvSettings:
 
 @dataclass
 class SimEnvConfig(EnvSettings):
-    """env=sim: the MuJoCo arm (`robot`: a `SimArm`) and its cameras (`cameras`: a `SimCameraRig`);
+    """env=sim: the MuJoCo arm (`robot`: a `SimArmConfig`) and its cameras (`cameras`: a `SimCameraRig`);
     `render: false` builds the scene state-only, without cameras."""
 
     _target_: str = "diffusion_framework.env.factory.build_sim_env"

@@ -17,7 +17,7 @@ from diffusion_framework.env.action_queue import ActionCounts, schedule_actions
 from diffusion_framework.env.cameras.base import Camera, Frame
 from diffusion_framework.env.config import EnvSettings
 from diffusion_framework.env.homing import homing_path
-from diffusion_framework.env.recorder import EpisodeWriter, Tick, TickSink
+from diffusion_framework.env.tick_sinks import EpisodeWriter, Tick, TickSink
 from diffusion_framework.env.robots.base import Robot, RobotState
 from diffusion_framework.env.safety import UnsafeActionError, clamp_pwm, clamp_target
 from diffusion_framework.env.scene import OperatorScene, Scene

@@ -16,7 +16,7 @@ from diffusion_framework.env.cameras.rigs import OpenCVCameraRig, RealSenseCamer
 from diffusion_framework.env.config import EnvSettings
 from diffusion_framework.env.env import RobotEnv, TaskInfo
 from diffusion_framework.env.robots.base import Robot
-from diffusion_framework.env.robots.sim_robot import SimArm
+from diffusion_framework.env.robots.sim_robot import SimArmConfig
 from diffusion_framework.env.scene import OperatorScene, SimScene
 from diffusion_framework.env.teleop.base import Teleop
 
@@ -60,11 +60,11 @@ def make_sim_task(cfg_task):
                      time_limit_s=info.time_limit_s, **{k: v for k, v in sim.items() if k != "task"})
 
 
-def make_world(cfg_task, render: bool = True, arm: SimArm | None = None, rig: SimCameraRig | None = None):
+def make_world(cfg_task, render: bool = True, arm: SimArmConfig | None = None, rig: SimCameraRig | None = None):
     """The simulated world of a task config, with the arm's physics and the rig's global camera."""
     from diffusion_framework.sim.world import SimWorld  # noqa: PLC0415 - sim only
 
-    arm, rig = arm or SimArm(), rig or SimCameraRig()
+    arm, rig = arm or SimArmConfig(), rig or SimCameraRig()
     return SimWorld(make_sim_task(cfg_task), image_size=task_info(cfg_task).image_size, render=render,
                     timestep=arm.physics_timestep, global_camera=rig.global_camera)
 
@@ -84,12 +84,12 @@ def _expect(value, kind, key: str, expected: str):
     return value
 
 
-def build_sim_env(*, task: TaskInfo, task_config, robot: SimArm, cameras: SimCameraRig, render: bool,
+def build_sim_env(*, task: TaskInfo, task_config, robot: SimArmConfig, cameras: SimCameraRig, render: bool,
                   replay_buffer=None, **settings) -> RobotEnv:
     """env=sim: the task's MuJoCo world, its arm and (unless `render` is false) its two cameras."""
     from diffusion_framework.env.robots.sim_robot import SimRobot  # noqa: PLC0415
 
-    arm = _expect(robot, SimArm, "env.robot", "the simulated arm (robot=sim)")
+    arm = _expect(robot, SimArmConfig, "env.robot", "the simulated arm (robot=sim)")
     rig = _expect(cameras, SimCameraRig, "env.cameras", "a simulated camera rig (camera=sim, sim_side)")
     settings = EnvSettings(**settings)
     scene = SimScene(make_world(task_config, render, arm, rig))

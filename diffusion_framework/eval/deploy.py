@@ -12,7 +12,7 @@ and, unless a key marked it, the outcome is the task's success predicate, as it 
 terminal (stdin no tty); the metadata says which (``outcome_source``).
 
 With ``record=true`` every finished episode is appended to the replay buffer at ``dataset_path`` as
-collection appends demonstrations (the env's ticks, ``env/recorder.py``), plus per tick the policy's
+collection appends demonstrations (the env's ticks, ``env/tick_sinks.py``), plus per tick the policy's
 chunk that sent it (``policy_chunk`` (T, n_action_steps, 7), ``policy_step`` (T,)), and tagged as a policy
 rollout in its metadata (``source: policy``, the checkpoint and its sha256, ``outcome``,
 ``outcome_source``, ``marked_by``). ``train.py`` and ``python -m diffusion_framework.data`` read it like
@@ -54,7 +54,7 @@ from diffusion_framework.common.checks import COUNT_OR_NULL, INDEX, POSITIVE, ch
 from diffusion_framework.common.manifest import policy_file_path
 from diffusion_framework.data.contract import ACTION_DIM
 from diffusion_framework.env.collection import _InterruptBetweenTicks
-from diffusion_framework.env.recorder import EpisodeWriter, Tick
+from diffusion_framework.env.tick_sinks import EpisodeWriter, Tick
 from diffusion_framework.eval.evaluate import (eval_task, home_and_arrange, load_for_eval, resolve_policy_settings,
                                                rollout_config, trial_arranger)
 from diffusion_framework.eval.rollout import StopKey, run_rollout

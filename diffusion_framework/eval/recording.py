@@ -10,7 +10,7 @@ from diffusion_framework.common.atomic import write_json_atomically
 from diffusion_framework.common.mp4 import Mp4Writer
 from diffusion_framework.data.action_log import ActionLog, LoggedChunk
 from diffusion_framework.env.action_queue import COUNT_KEYS
-from diffusion_framework.env.recorder import Tick, TickSink
+from diffusion_framework.env.tick_sinks import Tick, TickSink
 
 
 class CameraVideos(TickSink):

@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from diffusion_framework.data.obs import raw_obs_to_policy_obs
-from diffusion_framework.env.recorder import TickSink
+from diffusion_framework.env.tick_sinks import TickSink
 from diffusion_framework.eval.recording import CameraVideos, TrialRecorder
 from diffusion_framework.eval.sweep import RolloutResult
 

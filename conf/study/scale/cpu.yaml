@@ -1,5 +1,5 @@
 # The scale at which the studies learn on a 2-core CPU (issue 26; cpu_small stays the smoke test):
-#   python -m diffusion_framework.experiments study=table1 study/scale=cpu
+#   python -m diffusion_framework.studies study=table1 study/scale=cpu
 # The paper's cases and demonstration counts (collecting them in the simulation is cheap; a training
 # step costs the same whatever the buffer holds), 32x32 cameras, and the README demo's recipe
 # (experiment=cpu_demo: 0.93 true success on pick_place's 4 layouts at 2,000 steps, three seeds) for

@@ -16,7 +16,7 @@ GRIPPER_STATES = ("measured", "commanded")
 
 
 @dataclass
-class SimArm:
+class SimArmConfig:
     """robot=sim: the simulated 2-finger arm in end-effector space (mocap target, slide-joint fingers).
     `physics_timestep`: seconds per MuJoCo step; `gripper_pwm`: the servo range mapped onto the fingers.
     `gripper_state`: the PWM the state reports. `measured` (the default, which every figure in the

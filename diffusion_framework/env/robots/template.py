@@ -18,8 +18,8 @@ Safety rules every adapter keeps (the env checks too; an adapter must not rely o
   4. get_state() stamps states with the env's clock (unix time, `time.time()`), when they are measured.
   5. command(target, pwm, at_time): be AT `target` at `at_time` (about one control period ahead), by
      interpolating on the arm's servo rate or handing the controller a move of that duration.
-Then: `check_robot_contract(MyArm(...), WallClock())` (diffusion_framework/env/robots/contract.py).
-For typed config checks add a dataclass schema with `_target_` (as ur.py's URArm) to configs.SCHEMAS["robot"].
+Then: `check_robot_contract(MyArm(...), WallClock())` (diffusion_framework/env/robots/conformance.py).
+For typed config checks add a dataclass schema with `_target_` (as ur.py's URArmConfig) to configs.SCHEMAS["robot"].
 """
 from __future__ import annotations
 

@@ -150,7 +150,7 @@ class URRobot(Robot):
 
 
 @dataclass
-class URArm:
+class URArmConfig:
     """robot=ur: `host` the arm's IP; `servo_hz` its servo rate (500 e-series, 125 CB3); servoL's
     `lookahead_s` (0.03-0.2) and `gain` (100-2000); `stop_decel_m_s2` servoStop's deceleration;
     `gripper_analog_out` the analog output driving the gripper (null: none); `gripper_pwm` its range."""

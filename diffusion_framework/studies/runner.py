@@ -23,7 +23,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from diffusion_framework.common.atomic import write_json_atomically
 from diffusion_framework.common.paths import CONF_DIR, REPO_ROOT
-from diffusion_framework.experiments.scale import Scale
+from diffusion_framework.studies.scale import Scale
 
 EXPERT = "scripted_expert"       # the operator recorded with the sim's demonstrations
 

@@ -6,9 +6,9 @@ from typing import Sequence
 
 from omegaconf import MISSING
 
-from diffusion_framework.experiments.runner import Runner, architecture_overrides, task_facts
-from diffusion_framework.experiments.scale import Scale
-from diffusion_framework.experiments.tables import legend, markdown, vpr_cell
+from diffusion_framework.studies.runner import Runner, architecture_overrides, task_facts
+from diffusion_framework.studies.scale import Scale
+from diffusion_framework.studies.tables import legend, markdown, vpr_cell
 
 TASKS = ["pick_place", "block_pick", "basketball", "ring_toss", "cup_stack", "shape_distinguish",
          "which_cube", "pick_small", "pick_big", "pick_big_v2"]

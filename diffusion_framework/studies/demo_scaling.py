@@ -5,10 +5,10 @@ from dataclasses import dataclass, field
 
 from omegaconf import MISSING
 
-from diffusion_framework.experiments.runner import Runner, task_facts
-from diffusion_framework.experiments.scale import Scale
-from diffusion_framework.experiments.table1 import train_and_evaluate
-from diffusion_framework.experiments.tables import legend, markdown, vpr_cell
+from diffusion_framework.studies.runner import Runner, task_facts
+from diffusion_framework.studies.scale import Scale
+from diffusion_framework.studies.table1 import train_and_evaluate
+from diffusion_framework.studies.tables import legend, markdown, vpr_cell
 
 
 @dataclass

@@ -7,10 +7,10 @@ from dataclasses import dataclass, field
 
 from omegaconf import MISSING
 
-from diffusion_framework.experiments.runner import Runner, architecture_overrides
-from diffusion_framework.experiments.scale import Scale
-from diffusion_framework.experiments.table1 import train_from_scratch
-from diffusion_framework.experiments.tables import legend, markdown, vpr_cell
+from diffusion_framework.studies.runner import Runner, architecture_overrides
+from diffusion_framework.studies.scale import Scale
+from diffusion_framework.studies.table1 import train_from_scratch
+from diffusion_framework.studies.tables import legend, markdown, vpr_cell
 
 
 @dataclass

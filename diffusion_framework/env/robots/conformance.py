@@ -5,7 +5,7 @@ whose `sleep_until` just waits). On a real arm it moves the TCP `step_m` (+x, th
 gripper: run it with the arm clear of everything, e.g. from a test of your own:
 
     from diffusion_framework.common.clock import WallClock
-    from diffusion_framework.env.robots.contract import check_robot_contract
+    from diffusion_framework.env.robots.conformance import check_robot_contract
     check_robot_contract(MyArm(host="10.0.0.2", ...), WallClock())
 """
 from __future__ import annotations

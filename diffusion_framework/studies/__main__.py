@@ -1,4 +1,4 @@
-"""`python -m diffusion_framework.experiments study=<name>`: run one of conf/study/ end to end."""
+"""`python -m diffusion_framework.studies study=<name>`: run one of conf/study/ end to end."""
 import os
 
 import hydra
@@ -7,7 +7,7 @@ from omegaconf import DictConfig, OmegaConf
 from diffusion_framework.common.atomic import write_atomically
 from diffusion_framework.common.paths import CONF_DIR
 from diffusion_framework.configs import register_configs
-from diffusion_framework.experiments.runner import Runner, stage_seconds
+from diffusion_framework.studies.runner import Runner, stage_seconds
 
 register_configs()
 

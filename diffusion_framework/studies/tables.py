@@ -8,7 +8,8 @@ NOT_RUN = "-"
 
 def vpr_cell(summary: Mapping | None) -> str:
     """The best checkpoint's VPR with its trials, the predicate's success beside it (sim), and, where the
-    sweep ran held-out trials, the chosen checkpoint's true success on them (the figure its choice did not see)."""
+    sweep ran held-out trials, the chosen checkpoint's true success on them (the figure its choice did not see),
+    with its Wilson 95% interval where the summary has one, and its VPR on them."""
     if summary is None:
         return NOT_RUN
     best = summary.get("best")
@@ -17,9 +18,13 @@ def vpr_cell(summary: Mapping | None) -> str:
     text = f"{best['vpr']:.2f} ({best['positives']}/{best['n']})"
     success = best.get("true_success")
     text += f", true {success['positives']}/{success['n']}" if success else ""
-    heldout = (summary.get("best_heldout") or {}).get("true_success")
-    return text + (f"; held-out true {heldout['success']:.2f} ({heldout['positives']}/{heldout['n']})"
-                   if heldout else "")
+    heldout = summary.get("best_heldout") or {}
+    true = heldout.get("true_success")
+    if not true:
+        return text
+    text += f"; held-out true {true['success']:.2f} ({true['positives']}/{true['n']})"
+    text += f" [{true['ci_low']:.2f}, {true['ci_high']:.2f}]" if "ci_low" in true else ""
+    return text + (f", VPR {heldout['vpr']:.2f} ({heldout['positives']}/{heldout['n']})" if "vpr" in heldout else "")
 
 
 def markdown(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
@@ -31,6 +36,6 @@ def markdown(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
 def legend(scale_name: str) -> str:
     return (f"Each cell: the best checkpoint's VPR (four simulated evaluators, a trial counts when all four "
             f"vote positive) with its positive trials of n, then the task predicate's success (\"true\") and, "
-            f"where the sweep ran them, the chosen checkpoint's true success on held-out trials; "
+            f"where the sweep ran them, the chosen checkpoint's true success on held-out trials (Wilson 95%) and its VPR on them; "
             f"scale `{scale_name}`. With a few trials per cell the intervals are wide: read differences "
             f"smaller than about 0.3 as noise.")
