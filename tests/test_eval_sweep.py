@@ -332,6 +332,35 @@ def test_eval_real_py_refuses_zero_trials_before_writing_votes(tiny_run, tmp_pat
     assert not (eval_dir / "votes.sqlite").exists()
 
 
+def test_task_evaluates_the_policy_on_another_tasks_scenes_where_cameras_and_actions_match(tiny_run, tmp_path,
+                                                                                              monkeypatch):
+    """eval_real.py task=<name>: the multi-task study measures the pretraining task again after a fine-tune. The
+    scenes are that task's, the protocol and report say so, and an image size that is not the policy's is refused
+    before anything is written."""
+    from diffusion_framework.env import factory
+    from diffusion_framework.eval.evaluate import evaluate
+    from diffusion_framework.eval.votes import VoteStoreError
+
+    eval_dir = str(tmp_path / "eval_basketball")
+    with pytest.raises(ValueError, match=r"task=basketball: its task.image_size \[96, 96\] is not the policy's "
+                                         rf"\[{IMAGE_SIZE}, {IMAGE_SIZE}\] \(trained on task pick_place\)"):
+        evaluate(_compose_eval(eval_overrides(tiny_run, eval_dir, task="basketball")))
+    assert not os.path.exists(eval_dir)
+
+    built = []
+    real_make_env = factory.make_env
+    monkeypatch.setattr(factory, "make_env", lambda *a, **k: built.append(real_make_env(*a, **k)) or built[-1])
+    other = {"task": "basketball", "task.image_size": f"[{IMAGE_SIZE},{IMAGE_SIZE}]", "cases": "[0]", "n_trials": 1}
+    summary = evaluate(_compose_eval(eval_overrides(tiny_run, eval_dir, **other)))
+    assert [env.task.name for env in built] == ["basketball"]
+    assert summary["task"] == "pick_place" and summary["evaluated_task"] == "basketball"
+    assert summary["overall"]["n"] == 2  # two checkpoints, one case, one trial
+    assert "- evaluated on task basketball's scenes (the policy was trained on pick_place)" in \
+        open(os.path.join(eval_dir, "report.md")).read()
+    with pytest.raises(VoteStoreError, match=r"task: stored \"basketball\" vs now None"):  # not resumed as pick_place
+        evaluate(_compose_eval(eval_overrides(tiny_run, eval_dir, cases="[0]", n_trials=1)))
+
+
 def _same_layout(a, b):
     return a.keys() == b.keys() and all(np.allclose(a[k][0], b[k][0]) and a[k][1] == b[k][1] for k in a)
 

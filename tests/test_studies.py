@@ -85,19 +85,41 @@ def test_the_cpu_scale_trains_each_task_for_its_budget_on_the_papers_data_and_ho
     assert demos == {task: int(task_facts(task).paper.n_demos) for task in PAPER_TABLE1}
 
 
-def collected(name: str) -> dict[str, int]:
-    """task -> demonstrations each collect stage of the study's dry run asks for."""
-    return {c[1].removeprefix("task="): int(next(o for o in c if o.startswith("n_episodes=")).split("=")[1])
-            for c in planned(name) if c[0] == "collect.py"}
+def collected(name: str, *overrides: str) -> list[tuple[str, int]]:
+    """(task, demonstrations) each collect stage of the study's dry run asks for, in order."""
+    return [(c[1].removeprefix("task="), int(next(o for o in c if o.startswith("n_episodes=")).split("=")[1]))
+            for c in planned(name, *overrides) if c[0] == "collect.py"]
 
 
-def test_demo_scaling_keeps_the_papers_demo_ratios_at_the_small_scale():
-    assert collected("demo_scaling") == {"pick_small": 60, "pick_big": 120, "pick_big_v2": 240}
-    assert collected("demo_scaling_small") == {"pick_small": 6, "pick_big": 12, "pick_big_v2": 24}
+def trained(name: str, *overrides: str) -> list[str]:
+    """The run dirs (relative to the study's runs/) each train stage of the study's dry run writes."""
+    return [next(o for o in c if o.startswith("hydra.run.dir=")).split("/runs/")[1]
+            for c in planned(name, *overrides) if c[0] == "train.py"]
+
+
+def test_demo_scaling_keeps_the_papers_demo_ratios_and_trains_one_task_at_two_counts():
+    assert collected("demo_scaling") == [("pick_small", 60), ("pick_big", 60), ("pick_big", 120), ("pick_big_v2", 240)]
+    assert collected("demo_scaling_small") == [("pick_small", 6), ("pick_big", 6), ("pick_big", 12), ("pick_big_v2", 24)]
+    assert trained("demo_scaling") == ["pick_small_60demos/fpn_transformer", "pick_big_60demos/fpn_transformer",
+                                       "pick_big_120demos/fpn_transformer", "pick_big_v2_240demos/fpn_transformer"]
+    with pytest.raises(Exception, match=r"study.other_counts: \['cup_stack'\] not in study.tasks"):
+        study("demo_scaling", "+study.other_counts.cup_stack=[10]")
+
+
+def test_demo_scaling_and_multitask_at_the_cpu_scale_reuse_table1s_cells():
+    """With the scale's budgets, demo scaling trains nothing Table I trains but PickBig at 60, and the multi-task
+    study only the fine-tune: its pretrained policy and its from-scratch one are Table I's."""
+    table1 = set(trained("table1", "study/scale=cpu", "study.architectures=[res18_unet]"))
+    scaling = trained("demo_scaling", "study/scale=cpu", "study.architecture=res18_unet")
+    assert [run for run in scaling if run not in table1] == ["pick_big_60demos/res18_unet"]
+    multitask = trained("multitask_finetune", "study/scale=cpu", "study.architecture=res18_unet",
+                        "study.pretrain=[]", "study.finetune=[]")
+    assert [run for run in multitask if run not in table1] == ["basketball+block_pick_330demos/res18_unet_finetuned"]
 
 
 def test_multitask_fine_tunes_from_the_pretrained_checkpoint_on_both_buffers():
-    trains = [compose_config("train", c[1:]) for c in planned("multitask_finetune") if c[0] == "train.py"]
+    commands = planned("multitask_finetune")
+    trains = [compose_config("train", c[1:]) for c in commands if c[0] == "train.py"]
     pretrain, tuned, scratch = trains
     assert pretrain.task.name == "basketball" and pretrain.training.num_epochs == 650
     assert tuned.training.init_from.startswith("/nonexistent/study/runs/basketball_100demos/")
@@ -105,6 +127,13 @@ def test_multitask_fine_tunes_from_the_pretrained_checkpoint_on_both_buffers():
         ["basketball_100demos.zarr", "block_pick_330demos.zarr"]
     assert tuned.task.name == scratch.task.name == "block_pick" and scratch.training.init_from is None
     assert tuned.training.num_epochs == scratch.training.num_epochs == 50  # the same budget
+    # The fine-tuned policy is measured on both tasks: does it keep Basketball?
+    evals = [compose_config("eval_real", c[1:]) for c in commands if c[0] == "eval_real.py"]
+    on = {(os.path.relpath(e.eval_dir, "/nonexistent/study/runs"), e.task.name if e.get("task") else None) for e in evals}
+    assert on == {("basketball_100demos/fpn_transformer_training.num_epochs-650/eval", None),
+                  ("basketball+block_pick_330demos/fpn_transformer_finetuned/eval", None),
+                  ("basketball+block_pick_330demos/fpn_transformer_finetuned/eval_basketball", "basketball"),
+                  ("block_pick_330demos/fpn_transformer_training.num_epochs-50/eval", None)}
 
 
 def test_camera_placement_collects_each_placement_and_evaluates_at_unseen_ones():

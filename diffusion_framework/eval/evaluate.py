@@ -57,6 +57,20 @@ def eval_task(task_cfg: DictConfig, case_seed: int | None) -> tuple[DictConfig, 
     return OmegaConf.merge(task_cfg, {"sim": {"case_seed": case_seed}}), layouts
 
 
+def evaluated_task(policy_task: DictConfig, chosen: DictConfig | None) -> DictConfig:
+    """The policy's own task, or `task=<name>`'s where set: the same policy on another task's scenes. Its
+    observations, action and image size must be the policy's, else ValueError naming both."""
+    if chosen is None:
+        return policy_task
+    for key in ("shape_meta", "image_size"):
+        theirs, ours = OmegaConf.to_container(chosen[key], resolve=True), OmegaConf.to_container(policy_task[key], resolve=True)
+        if theirs != ours:
+            raise ValueError(f"task={chosen.name}: its task.{key} {theirs} is not the policy's {ours} (trained on task "
+                             f"{policy_task.name}); a policy runs only where its cameras and actions are the same"
+                             + (f" (set task.image_size={ours})" if key == "image_size" else ""))
+    return chosen
+
+
 def workers_of(cfg: DictConfig, ballot) -> int:
     """``workers`` checked: 1 (trials one at a time, in this process) or more worker processes, which only
     the simulation with a ballot that needs nobody at the machine allows (ballot=sim)."""
@@ -72,9 +86,12 @@ def workers_of(cfg: DictConfig, ballot) -> int:
 
 
 def optional_protocol(heldout_trials: int, layouts: Mapping[str, Any] | None,
-                      operator_evaluators: list[str], operator_arranger: str | None) -> dict[str, Any]:
+                      operator_evaluators: list[str], operator_arranger: str | None,
+                      evaluated_task: str | None) -> dict[str, Any]:
     """Protocol entries of the optional features, present only when used (older eval dirs still resume)."""
     extra: dict[str, Any] = {"heldout_trials": heldout_trials} if heldout_trials else {}
+    if evaluated_task:
+        extra["task"] = evaluated_task
     if layouts:
         extra["case_seed"] = layouts["case_seed"]
     if operator_evaluators:
@@ -263,6 +280,8 @@ class EvalRealConfig:
     run_dir: Optional[str] = MISSING  # a train.py run dir (its checkpoints/*.ckpt are swept); null: checkpoints= only
     checkpoints: Any = None         # instead: a glob or a list of paths/globs (relative to run_dir or cwd)
     eval_dir: Optional[str] = "${run_dir}/eval"  # votes.sqlite, trials/, report.md, best.ckpt
+    task: Any = None                # task=<name>: another task's scenes (conf/task/<name>.yaml) for this policy, e.g. a
+                                    # multi-task policy on each of its tasks; null: the policy's own task
     cases: Optional[List[int]] = None  # default: every case of the task, e.g. [0, 3]
     n_trials: int = 5               # per case (the paper: 5)
     evaluators: List[str] = field(  # the paper: four
@@ -356,7 +375,9 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     arranger = trial_arranger(cfg.arranger, simulated=cfg.env.get("_target_") == SimEnvConfig._target_)
     arranges_own_data = operator_arranger(arranger, manifest, allowed, run_dir)
     train_cfg = read_policy_config(policy_file_path(checkpoints[0].path))
-    task_cfg, layouts = eval_task(train_cfg.task, cfg.case_seed)
+    other_task = cfg.get("task")
+    evaluated_on = None if other_task is None else str(other_task.name)
+    task_cfg, layouts = eval_task(evaluated_task(train_cfg.task, other_task), cfg.case_seed)
     pcfg = cfg.policy
     policy_settings = resolve_policy_settings(pcfg)  # the protocol records what ran, not `auto`
     ballot = make_ballot(plain(cfg.ballot), evaluators)
@@ -377,7 +398,8 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
                     "time_limit_s": rollout.time_limit_s, "latency_s": rollout.latency_s,
                     **optional_timing(rollout),
                     "env": plain(cfg.env),
-                    **optional_protocol(heldout_trials, layouts, judges_own_data, arranges_own_data)}
+                    **optional_protocol(heldout_trials, layouts, judges_own_data, arranges_own_data,
+                                       evaluated_on)}
         make_runner = functools.partial(policy_runner, load=functools.partial(load_for_eval, pcfg=pcfg),
                                         rollout=rollout, shape_meta=plain(train_cfg.task.shape_meta),
                                         stop_key=cfg.stop_key, arranger=arranger)
@@ -398,7 +420,8 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
                     n_trials=int(cfg.n_trials), cases=cases, time_limit_s=rollout.time_limit_s,
                     policy=f"{'EMA' if pcfg.use_ema else 'raw'} weights, {pcfg.scheduler} {pcfg.num_inference_steps} "
                            f"steps, {policy_settings['precision']} on {policy_settings['device']}", heldout_trials=heldout_trials, layouts=layouts,
-                    operator_evaluators=judges_own_data, operator_arranger=arranges_own_data)
+                    operator_evaluators=judges_own_data, operator_arranger=arranges_own_data,
+                    evaluated_task=evaluated_on)
     summary = write_report(eval_dir, table, checkpoints, info, heldout=heldout, trials=trials)
     share_evaluation(cfg.logging, eval_dir, run_dir, summary)
     best = summary["best"]

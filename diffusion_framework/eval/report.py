@@ -59,6 +59,7 @@ class EvalInfo:
     operator_arranger: str | None = None
     operators: list[str] = field(default_factory=list)
     arrangers: list[str] | None = None
+    evaluated_task: str | None = None  # task=<name>: the scenes of a task other than the policy's (`task`)
 
 
 def small_sample_note(n_per_case: int | None) -> str:
@@ -305,6 +306,8 @@ def _header(table: VPRTable, info: EvalInfo) -> list[str]:
     if info.operator_arranger:
         lines.append(f"- **the trials' arranger also collected the training data** (allow_operator_evaluators=true): "
                      f"{info.operator_arranger}; the paper's protocol has someone else set the initial conditions")
+    if info.evaluated_task:
+        lines.append(f"- evaluated on task {info.evaluated_task}'s scenes (the policy was trained on {info.task})")
     if info.layouts:
         lines.append(f"- layouts: case_seed {info.layouts['case_seed']} "
                      f"(training used {info.layouts['training_case_seed']})")

@@ -88,7 +88,7 @@ class Runner:
         have = self._episodes(path)
         if have < demos:
             self._stage("collect", name, [
-                "collect.py", f"task={task}", *self._task_size(cases), f"camera@env.cameras={camera}",
+                "collect.py", f"task={task}", *self.task_size(cases), f"camera@env.cameras={camera}",
                 "teleop=scripted", f"operator={EXPERT}", *self.scale.collect,
                 f"n_episodes={demos - have}", f"seed={have}", f"start_case={have}", f"dataset_path={path}"])
         return Buffer(task, path, demos, cases, camera)
@@ -98,7 +98,7 @@ class Runner:
         task = buffers[-1]
         run_dir = os.path.join(self.root, "runs", name)
         self._stage("train", name, [
-            "train.py", f"task={task.task}", *self._task_size(task.n_cases),
+            "train.py", f"task={task.task}", *self.task_size(task.n_cases),
             f"training.dataset_paths=[{','.join(b.path for b in buffers)}]",
             *self.scale.train_overrides(list(dict.fromkeys(b.task for b in buffers))), *overrides,
             "training.resume=true", f"hydra.run.dir={run_dir}"])
@@ -123,7 +123,8 @@ class Runner:
             return None
 
     # ---- bookkeeping -------------------------------------------------------------------------
-    def _task_size(self, n_cases: int) -> list[str]:
+    def task_size(self, n_cases: int) -> list[str]:
+        """The task overrides of this scale's image size and `n_cases` cases."""
         h, w = self.scale.image_size
         return [f"task.image_size=[{h},{w}]", f"task.n_cases={n_cases}"]
 

@@ -19,7 +19,6 @@ class Scale:
     train: list[str] = field(default_factory=list)       # train.py overrides of every training
     task_train: dict[str, list[str]] = field(default_factory=dict)  # ... and of a task's (its budget)
     architecture: dict[str, list[str]] = field(default_factory=dict)  # ... and per Table I architecture
-    finetune: list[str] = field(default_factory=list)    # train.py overrides of a fine-tune (its budget)
     evaluate: list[str] = field(default_factory=list)    # eval_real.py overrides
 
     def __post_init__(self):

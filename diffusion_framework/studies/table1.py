@@ -15,18 +15,19 @@ TASKS = ["pick_place", "block_pick", "basketball", "ring_toss", "cup_stack", "sh
 ARCHITECTURES = ["res18_unet", "res18_transformer", "res34_transformer", "fpn_transformer"]
 
 
-def train_from_scratch(runner: Runner, task: str, arch: str, overrides: Sequence[str] = ()) -> str:
-    """A Table I training: the task's buffer at this scale, from scratch; its run dir (shared by
-    the studies that need the same policy)."""
-    buffer = runner.buffer(task)
+def train_from_scratch(runner: Runner, task: str, arch: str, overrides: Sequence[str] = (),
+                       n_demos: int | None = None) -> str:
+    """A Table I training: the task's buffer at this scale (or of `n_demos`), from scratch; its run
+    dir (shared by the studies that need the same policy)."""
+    buffer = runner.buffer(task, n_demos=n_demos)
     tag = "_" + "_".join(o.replace("=", "-").replace("/", "-") for o in overrides) if overrides else ""
     return runner.train(f"{buffer.task}_{buffer.n_demos}demos/{arch}{tag}", [buffer],
                         [*architecture_overrides(arch, runner.scale), *overrides])
 
 
-def train_and_evaluate(runner: Runner, task: str, arch: str) -> dict | None:
+def train_and_evaluate(runner: Runner, task: str, arch: str, n_demos: int | None = None) -> dict | None:
     """One Table I cell: a training from scratch and its checkpoint sweep's summary."""
-    return runner.evaluate(train_from_scratch(runner, task, arch))
+    return runner.evaluate(train_from_scratch(runner, task, arch, n_demos=n_demos))
 
 
 @dataclass
