@@ -20,6 +20,7 @@ import numpy as np  # noqa: E402
 
 from diffusion_framework.configs import compose_config  # noqa: E402
 from diffusion_framework.env import make_env, make_teleop  # noqa: E402
+from diffusion_framework.env.env import send_target  # noqa: E402
 from diffusion_framework.env.collection import collect  # noqa: E402
 
 def config(overrides):
@@ -34,7 +35,7 @@ def steps_per_second(cfg, n_steps: int) -> float:
         start = time.perf_counter()
         for k in range(n_steps):
             target = home + [0.05 * np.cos(k / 10), 0.05 * np.sin(k / 10), 0, 0, 0, 0]
-            env.send_target(np.r_[target, 1000.0])
+            send_target(env, np.r_[target, 1000.0])
             env.get_obs(2)  # the paper's two observation frames
         return n_steps / (time.perf_counter() - start)
 

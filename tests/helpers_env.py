@@ -101,6 +101,17 @@ def make_fake_env(cameras=None, wall: bool = False, **kw):
     return env, arm, t
 
 
+def run_chunk(env, actions, timestamps, perturbations=None) -> dict[str, int]:
+    """Hand `actions` over as one chunk and let time run until the last kept one is due (one control period
+    when none was kept); what became of the actions meanwhile, counted."""
+    before = env.stats.counts.as_dict()
+    now = env.clock.now()
+    submitted = env.submit_actions(actions, timestamps, perturbations)
+    kept = submitted.kept
+    env.run_until(float(np.asarray(timestamps, np.float64)[kept[-1]]) if len(kept) else now + env.control_period)
+    return {k: v - before[k] for k, v in env.stats.counts.as_dict().items()}
+
+
 def ramp(env, n, step=0.01):
     """n actions moving +x by `step` each, timestamped on the next n control ticks."""
     now = env.clock.now()

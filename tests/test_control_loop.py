@@ -10,12 +10,12 @@ from diffusion_framework.data.replay_buffer import ReplayBuffer
 from diffusion_framework.env import make_env
 from diffusion_framework.env.action_queue import ActionCounts
 from diffusion_framework.env.collection import CollectionSummary, run_episode
-from diffusion_framework.env.env import EpisodeStats
+from diffusion_framework.env.episode_recording import EpisodeStats
 from diffusion_framework.env.homing import HomeConfig, homing_path
 from diffusion_framework.env.teleop.base import Teleop, TeleopCommand, TeleopEvent
 from diffusion_framework.eval.rollout import action_timestamps
 from diffusion_framework.env.config import LatencyConfig
-from helpers_env import FakeArm, compose_collect, make_fake_env, ramp
+from helpers_env import FakeArm, compose_collect, make_fake_env, ramp, run_chunk
 
 LATENCIES = [0.0, 0.05, 0.1, 0.15]
 
@@ -147,7 +147,7 @@ def test_the_simulated_arm_lags_its_commands_by_the_configured_latency(latency):
         env.reset(case=0, seed=0)
         x0 = env.robot_state().eef_pose[0]
         acts, stamps = ramp(env, 1, step=0.02)
-        env.exec_actions(acts, stamps + latency)  # due one period + the latency from now
+        run_chunk(env, acts, stamps + latency)  # due one period + the latency from now
         moved_by_due = env.robot_state().eef_pose[0] - x0
         env.run_until(stamps[0] + latency + 0.3)
         settled = env.robot_state().eef_pose[0] - x0

@@ -9,8 +9,9 @@ from diffusion_framework.data.replay_buffer import ReplayBuffer
 from diffusion_framework.env import make_env
 from diffusion_framework.env.cameras.base import Camera, Frame
 from diffusion_framework.env.tick_sinks import TickSink
+from diffusion_framework.env.env import send_target
 from diffusion_framework.env.safety import SafetyLimits, UnsafeActionError
-from helpers_env import ManualTime, compose_collect, make_fake_env, ramp
+from helpers_env import ManualTime, compose_collect, make_fake_env, ramp, run_chunk
 
 
 class LaggingCamera(Camera):
@@ -34,7 +35,7 @@ def test_actions_run_at_their_timestamps():
     env, arm, t = make_fake_env()
     env.reset()
     acts, ts = ramp(env, 4)
-    counts = env.exec_actions(acts, ts)
+    counts = run_chunk(env, acts, ts)
     assert counts == {"executed": 4, "dropped_stale": 0, "dropped_horizon": 0, "rejected_nonfinite": 0, "superseded": 0}
     np.testing.assert_allclose([c[2] for c in arm.commands], ts)
     assert t.now() == pytest.approx(ts[-1])
@@ -46,33 +47,37 @@ def test_stale_and_beyond_horizon_actions_are_dropped_and_accumulated():
     env.reset()
     t.t = 2.0
     acts = np.tile(np.r_[env.robot_state().eef_pose, 1500.0], (4, 1))
-    counts = env.exec_actions(acts, np.array([1.5, 2.0, 2.1, 3.5]))
+    counts = run_chunk(env, acts, np.array([1.5, 2.0, 2.1, 3.5]))
     assert counts == {"executed": 1, "dropped_stale": 2, "dropped_horizon": 1, "rejected_nonfinite": 0, "superseded": 0}
-    env.exec_actions(acts[:1], np.array([0.0]))
+    run_chunk(env, acts[:1], np.array([0.0]))
     assert env.stats.counts.dropped_stale == 3 and env.stats.counts.executed == 1
 
 
 def test_nan_is_rejected_and_the_arm_holds_then_raises_past_the_limit():
+    """A non-finite action is never sent; a teleop target that was (a one-action chunk with nothing kept) leaves the
+    arm stopped for its tick; past the episode's limit the env raises and stops the arm."""
     env, arm, t = make_fake_env(safety=SafetyLimits(max_nonfinite_per_episode=2))
     env.reset()
     pose0 = arm.pose.copy()
     bad = np.full((1, 7), np.nan)
-    counts = env.exec_actions(bad, np.array([0.1]))
+    counts = run_chunk(env, bad, np.array([0.1]))
     assert counts["rejected_nonfinite"] == 1 and counts["executed"] == 0
-    assert arm.commands == [] and arm.stops == 1
+    assert arm.commands == [] and arm.stops == 0
     np.testing.assert_array_equal(arm.pose, pose0)
-    assert t.now() == pytest.approx(env.control_period)  # held still for one period
-    env.exec_actions(bad, np.array([0.2]))
+    submitted = send_target(env, bad[0])
+    assert len(submitted.kept) == 0 and submitted.counts.rejected_nonfinite == 1
+    assert arm.commands == [] and arm.stops == 1
+    assert t.now() == pytest.approx(2 * env.control_period)  # held still for one period each
     with pytest.raises(UnsafeActionError, match="max_nonfinite_per_episode=2"):
-        env.exec_actions(bad, np.array([0.3]))
-    assert arm.stops == 3
+        run_chunk(env, bad, np.array([0.3]))
+    assert arm.stops == 2
 
 
 def test_robot_error_stops_the_robot_and_propagates():
     env, arm, _ = make_fake_env(fail_on_command=True)
     env.reset()
     with pytest.raises(ConnectionError):
-        env.exec_actions(*ramp(env, 2))
+        run_chunk(env, *ramp(env, 2))
     assert arm.stops == 1
 
 
@@ -89,7 +94,7 @@ def test_targets_are_clamped_on_the_way_to_the_robot():
     env, arm, _ = make_fake_env(safety=SafetyLimits(workspace_high=(0.3, 0.35, 0.25), max_translation_per_step=0.02))
     env.reset()
     far = np.r_[0.5, 0.0, 0.9, 0, 0, 0, 5000.0]
-    env.exec_actions(far[None], np.array([0.1]))
+    run_chunk(env, far[None], np.array([0.1]))
     target, pwm, _ = arm.commands[-1]
     assert np.linalg.norm(target[:3] - [0, 0, 0.2]) == pytest.approx(0.02)
     assert target[2] <= 0.25 and pwm == 2000.0  # PWM clipped to the servo range
@@ -102,7 +107,7 @@ def test_obs_aligns_robot_state_to_each_frame_capture_time():
     obs = env.get_obs(3)
     assert obs["camera_0"].shape == (3, 4, 5, 3) and obs["robot_eef_pose"].shape == (3, 6)
     assert obs["robot_gripper_pwm"].shape == (3, 1) and obs["timestamp"].dtype == np.float64
-    env.exec_actions(*ramp(env, 4))
+    run_chunk(env, *ramp(env, 4))
     obs = env.get_obs(3)
     # ticks at 0.0 .. 0.4 (x = 0.00 .. 0.04); camera_0 frames lag 50 ms, so the frame read at tick k
     # was captured between ticks k-1 and k and the aligned state is the one of tick k-1
@@ -118,7 +123,7 @@ def _record_ramp(camera, case: int = 0):
     env, _, _ = make_fake_env(cameras=lambda t: {"camera_0": camera(t)}, replay_buffer=rb)
     env.reset(case=case)
     env.start_episode({"operator": "alice"})
-    env.exec_actions(*ramp(env, 5))
+    run_chunk(env, *ramp(env, 5))
     assert env.end_episode(save=True, success=True) == 0
     return rb, env
 
@@ -133,7 +138,7 @@ def test_recording_and_saving_one_episode_in_memory():
     assert meta["operator"] == "alice" and meta["case"] == 2 and meta["success"] is True
     assert meta["fps"] == 10.0 and meta["action_counts"]["executed"] == 5
     env.start_episode({"operator": "alice"})
-    env.exec_actions(*ramp(env, 2))
+    run_chunk(env, *ramp(env, 2))
     assert env.end_episode(save=False) is None and rb.n_episodes == 1
 
 
@@ -147,7 +152,7 @@ def test_sim_env_state_only_moves_the_arm_deterministically():
             assert "camera_0" not in obs and obs["robot_eef_pose"].shape == (2, 6)
             start = env.robot_state().eef_pose.copy()
             acts, ts = ramp(env, 10, step=0.01)
-            env.exec_actions(acts, ts)
+            run_chunk(env, acts, ts)
             assert env.clock.now() == pytest.approx(1.0, abs=0.005)
             assert env.robot_state().eef_pose[0] - start[0] == pytest.approx(0.1, abs=0.01)
             assert env.is_success() is False
@@ -207,7 +212,7 @@ def test_get_obs_feeds_the_policy_obs_conversion():
     cfg = compose_collect(["operator=t", "task.image_size=[24,32]"])
     with make_env(cfg.env, cfg.task) as env:
         env.reset(case=0, seed=0)
-        env.exec_actions(*ramp(env, 3))
+        run_chunk(env, *ramp(env, 3))
         obs = raw_obs_to_policy_obs(env.get_obs(2), cfg.task.shape_meta)
     assert obs["camera_0"].shape == (2, 3, 24, 32) and obs["state"].shape == (2, 7)
     assert 0.0 <= obs["camera_1"].min() and obs["camera_1"].max() <= 1.0
@@ -222,7 +227,7 @@ def test_recorded_rows_match_what_get_obs_showed_at_each_tick():
     for _ in range(4):
         obs = env.get_obs()
         seen.append((obs["timestamp"][-1], obs["robot_eef_pose"][-1, 0], obs["camera_0"][-1, 0, 0, 0]))
-        env.exec_actions(*ramp(env, 1))
+        run_chunk(env, *ramp(env, 1))
     env.end_episode(save=True, success=False)
     ep = rb.get_episode(0)
     np.testing.assert_allclose(ep["timestamp"], np.arange(4) * 0.1, atol=1e-12)  # when each action was commanded
@@ -265,9 +270,9 @@ def test_each_tick_goes_once_to_every_sink_and_a_discard_reaches_them_all():
     env.reset(case=0)
     spy = SpySink()
     env.start_episode({"operator": "alice"}, sinks=[spy])
-    env.exec_actions(*ramp(env, 3))
-    env.send_target(env.hold_action())  # one more tick, then the same instant again: it replaces that one
-    env.send_target(env.hold_action())
+    run_chunk(env, *ramp(env, 3))
+    send_target(env, env.hold_action())  # one more tick, then the same instant again: it replaces that one
+    send_target(env, env.hold_action())
     assert env.end_episode(save=True) == 0
     kept = [tick for tick, replaces in spy.ticks if not replaces]
     assert [replaces for _, replaces in spy.ticks].count(True) <= 1 and spy.closed[0]["operator"] == "alice"
@@ -276,7 +281,7 @@ def test_each_tick_goes_once_to_every_sink_and_a_discard_reaches_them_all():
     np.testing.assert_array_equal(ep["camera_0"], np.stack([t.frames["camera_0"].rgb for t in kept]))
     again = SpySink()
     env.start_episode({"operator": "alice"}, sinks=[again])
-    env.exec_actions(*ramp(env, 2))
+    run_chunk(env, *ramp(env, 2))
     assert env.end_episode(save=False) is None and again.closed == [None] and rb.n_episodes == 1
 
 
@@ -311,7 +316,7 @@ def test_the_sim_gripper_reports_its_measured_or_its_commanded_pwm():
         with make_env(cfg.env, cfg.task) as env:
             env.reset(case=0, seed=0)
             close = np.r_[env.robot_state().eef_pose, env.robot.pwm.closed_us]
-            env.send_target(close)  # one tick: the fingers have only begun to close
+            send_target(env, close)  # one tick: the fingers have only begun to close
             reported[mode] = env.robot_state().gripper_pwm
     assert reported["commanded"] == 2000.0 and reported["measured"] < 1999.0  # still closing after one tick
     with pytest.raises(Exception, match="gripper_state: expected one of"):

@@ -7,7 +7,7 @@ from diffusion_framework.data.replay_buffer import ReplayBuffer
 from diffusion_framework.env.collection import run_collect
 from diffusion_framework.env.safety import SafetyLimits
 from diffusion_framework.env.teleop.scripted import InjectedNoise
-from helpers_env import compose_collect, make_fake_env, ramp
+from helpers_env import compose_collect, make_fake_env, ramp, run_chunk
 
 
 def collect_two(tmp_path, name, *extra):
@@ -55,11 +55,11 @@ def test_perturbations_move_the_executed_target_only_and_stay_within_the_safety_
     env.start_episode({"operator": "alice"})
     acts, stamps = ramp(env, 3)
     offsets = np.array([[0.0, 0.01, 0.0], [0.0, 0.02, 0.0], [0.0, 0.2, 0.0]])
-    env.exec_actions(acts, stamps, perturbations=offsets)
+    run_chunk(env, acts, stamps, perturbations=offsets)
     sent = np.array([c[0][:3] for c in arm.commands])
     np.testing.assert_allclose(sent[:2], acts[:2, :3] + offsets[:2], atol=1e-9)
     assert np.linalg.norm(sent[2] - sent[1]) == pytest.approx(0.03)  # the speed limit holds for what is sent
     env.end_episode(save=True, success=True)
     np.testing.assert_allclose(rb.get_episode(0)["action"], acts, rtol=1e-6)  # ... the labels are as given
     with pytest.raises(ValueError, match=r"perturbations must be finite with shape \(3, 3\)"):
-        env.exec_actions(acts, stamps, perturbations=offsets[:2])
+        run_chunk(env, acts, stamps, perturbations=offsets[:2])

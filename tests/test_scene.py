@@ -5,7 +5,7 @@ import pytest
 from diffusion_framework.data.replay_buffer import ReplayBuffer
 from diffusion_framework.env import make_env
 from diffusion_framework.env.scene import OperatorScene, SimScene
-from helpers_env import compose_collect, make_fake_env, ramp
+from helpers_env import compose_collect, make_fake_env, ramp, run_chunk
 
 
 def test_the_simulated_scene_needs_a_case_and_judges_success():
@@ -26,7 +26,7 @@ def test_the_operator_scene_asks_for_the_case_and_leaves_success_unknown():
     env.reset(case=3)
     assert env.is_success() is None
     env.start_episode({"operator": "alice"})
-    env.exec_actions(*ramp(env, 2))
+    run_chunk(env, *ramp(env, 2))
     env.end_episode(save=True)  # nobody said: saved as not successful
     assert rb.episode_meta(0)["success"] is False and rb.episode_meta(0)["case"] == 3
 

@@ -1,6 +1,9 @@
-"""Timestamped actions: keep those that can still be executed in time, count the rest."""
+"""Timestamped actions: keep those that can still be executed in time, count the rest, and queue the
+kept ones until their send time."""
 from __future__ import annotations
 
+from collections import deque
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -27,12 +30,6 @@ class ActionCounts:
         for k in COUNT_KEYS:
             setattr(self, k, getattr(self, k) + getattr(other, k))
 
-    def minus(self, other: "ActionCounts") -> "ActionCounts":
-        return ActionCounts(**{k: getattr(self, k) - getattr(other, k) for k in COUNT_KEYS})
-
-    def copy(self) -> "ActionCounts":
-        return ActionCounts(**self.as_dict())
-
     def as_dict(self) -> dict[str, int]:
         return {k: getattr(self, k) for k in COUNT_KEYS}
 
@@ -57,9 +54,9 @@ def schedule_actions(actions: np.ndarray, timestamps: np.ndarray, now: float, ho
     actions = np.asarray(actions, dtype=np.float64)
     timestamps = np.asarray(timestamps, dtype=np.float64)
     if actions.ndim != 2 or actions.shape[1] != ACTION_DIM:
-        raise ValueError(f"exec_actions: actions must have shape (N, {ACTION_DIM}) (pose 6 + PWM), got {actions.shape}")
+        raise ValueError(f"submit_actions: actions must have shape (N, {ACTION_DIM}) (pose 6 + PWM), got {actions.shape}")
     if timestamps.shape != (actions.shape[0],):
-        raise ValueError(f"exec_actions: timestamps must have shape ({actions.shape[0]},), got {timestamps.shape}")
+        raise ValueError(f"submit_actions: timestamps must have shape ({actions.shape[0]},), got {timestamps.shape}")
     counts = ActionCounts()
     keep: dict[float, int] = {}
     for i, (a, t) in enumerate(zip(actions, timestamps)):
@@ -77,3 +74,43 @@ def schedule_actions(actions: np.ndarray, timestamps: np.ndarray, now: float, ho
     indices = np.array([keep[t] for t in ts], dtype=np.int64)
     acts = actions[indices] if len(ts) else np.zeros((0, ACTION_DIM))
     return ScheduledActions(ts, acts, indices, counts)
+
+
+@dataclass(frozen=True)
+class QueuedAction:
+    send_at: float  # when it is handed to the robot
+    due: float  # when the arm should be at the target
+    action: np.ndarray
+    perturbation: np.ndarray | None  # (3,) metres added to the executed position (noise injection), or None
+
+
+class ActionSchedule:
+    """The actions handed over and not sent yet, in send order. A new chunk replaces them all
+    (`replace`); `pop_due(now)` takes those whose send time has come."""
+
+    def __init__(self) -> None:
+        self._queue: deque[QueuedAction] = deque()
+
+    def __len__(self) -> int:
+        return len(self._queue)
+
+    def replace(self, plan: ScheduledActions, now: float, lead_s: float, perturbations: np.ndarray | None) -> None:
+        """Queue `plan`'s actions in place of the unsent ones, each handed to the robot `lead_s` before its
+        due time (now, if that has passed); `perturbations` is indexed like the chunk `plan` came from."""
+        self._queue = deque(
+            QueuedAction(max(now, t - lead_s), float(t), action, None if perturbations is None else perturbations[i])
+            for t, action, i in zip(plan.timestamps, plan.actions, plan.indices))
+
+    def clear(self) -> int:
+        """Drop the unsent actions; returns how many."""
+        n = len(self._queue)
+        self._queue.clear()
+        return n
+
+    def next_send_time(self) -> float:
+        return self._queue[0].send_at if self._queue else float("inf")
+
+    def pop_due(self, now: float) -> Iterator[QueuedAction]:
+        """The queued actions whose send time is `now` or earlier, in order, each removed as it is taken."""
+        while self._queue and self._queue[0].send_at <= now + 1e-9:
+            yield self._queue.popleft()

@@ -14,7 +14,8 @@ from tqdm import tqdm
 
 from diffusion_framework.common.checks import COUNT, COUNT_OR_NULL, INDEX, check
 from diffusion_framework.data.contract import POSE, PWM
-from diffusion_framework.env.env import EpisodeStats, RobotEnv
+from diffusion_framework.env.env import RobotEnv, send_target
+from diffusion_framework.env.episode_recording import EpisodeStats
 from diffusion_framework.env.teleop.base import Teleop, TeleopEvent
 
 
@@ -107,7 +108,7 @@ def _read_action(env: RobotEnv, teleop: Teleop) -> tuple[np.ndarray, np.ndarray 
 
 def _send(env: RobotEnv, action: np.ndarray, perturbation: np.ndarray | None, realtime: bool,
           wall_start: float) -> None:
-    env.send_target(action, perturbation)
+    send_target(env, action, perturbation)
     if realtime:  # simulated time advances instantly; a person needs it paced at wall speed
         time.sleep(max(0.0, env.control_period - (time.monotonic() - wall_start)))
 

@@ -4,19 +4,20 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections import deque
 from collections.abc import Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass
 
 import numpy as np
 
 from diffusion_framework.common.clock import Clock
 from diffusion_framework.data.contract import POSE, POSITION, PWM, ROTATION
-from diffusion_framework.env.action_queue import ActionCounts, schedule_actions
-from diffusion_framework.env.cameras.base import Camera, Frame
+from diffusion_framework.env.action_queue import ActionCounts, ActionSchedule, schedule_actions
+from diffusion_framework.env.cameras.base import Camera
 from diffusion_framework.env.config import EnvSettings
+from diffusion_framework.env.episode_recording import EpisodeStats, Recording
 from diffusion_framework.env.homing import homing_path
+from diffusion_framework.env.observation_history import ObservationHistory
 from diffusion_framework.env.tick_sinks import EpisodeWriter, Tick, TickSink
 from diffusion_framework.env.robots.base import Robot, RobotState
 from diffusion_framework.env.safety import UnsafeActionError, clamp_pwm, clamp_target
@@ -36,41 +37,6 @@ class TaskInfo:
     dataset_path: str | None = None
 
 
-@dataclass
-class EpisodeStats:
-    """What happened in the episode in flight, counted (every field a count: `add` sums them all); the
-    saved episode's metadata stores them (`as_meta`)."""
-
-    counts: ActionCounts = field(default_factory=ActionCounts)
-    late_frames: int = 0  # a camera's newest frame was older than one control period at a tick
-    repeated_frames: int = 0  # a camera delivered no new frame since the previous tick
-    missed_ticks: int = 0  # control ticks the loop was too late for (wall clock)
-    ticks: int = 0
-
-    def add(self, other: EpisodeStats) -> None:
-        """Add every count of `other` to these."""
-        for f in fields(self):
-            mine = getattr(self, f.name)
-            if isinstance(mine, ActionCounts):
-                mine.add(getattr(other, f.name))
-            else:
-                setattr(self, f.name, mine + getattr(other, f.name))
-
-    def as_dict(self) -> dict[str, int]:
-        """Every count by name, the action counts' flattened in."""
-        out: dict[str, int] = {}
-        for f in fields(self):
-            value = getattr(self, f.name)
-            out.update(value.as_dict() if isinstance(value, ActionCounts) else {f.name: value})
-        return out
-
-    def as_meta(self, seconds: float) -> dict:
-        """The episode metadata's stats (their stored keys), after `seconds` of recording on the env's clock."""
-        return {"action_counts": self.counts.as_dict(), "late_frames": self.late_frames,
-                "repeated_frames": self.repeated_frames, "missed_ticks": self.missed_ticks,
-                "control_rate_hz": self.ticks / max(seconds, 1e-9)}
-
-
 @dataclass(frozen=True)
 class Submitted:
     """What `submit_actions` did with a chunk."""
@@ -79,50 +45,18 @@ class Submitted:
     counts: ActionCounts  # this chunk's drops; superseded: the older chunk's unsent actions it replaced
 
 
-@dataclass
-class _Recording:
-    """The episode being recorded: its metadata, its sinks, when it started (env clock), how many ticks they got."""
-
-    meta: dict
-    sinks: list[TickSink]
-    started: float
-    ticks: int = 0
-    last_time: float = float("-inf")
-
-    def close(self, end_meta: dict | None) -> list:
-        """Close every sink: kept (with the episode's metadata and `end_meta`), or discarded (None). The
-        first error is raised once all are closed."""
-        meta = None if end_meta is None else {**self.meta, **end_meta}
-        results, errors = [], []
-        for sink in self.sinks:
-            try:
-                results.append(sink.close(meta))
-            except Exception as exc:  # noqa: BLE001 - the other sinks still close
-                results.append(None)
-                errors.append(exc)
-        if errors:
-            raise errors[0]
-        return results
-
-
-@dataclass(frozen=True)
-class _Queued:
-    send_at: float  # when it is handed to the robot
-    due: float  # when the arm should be at the target
-    action: np.ndarray
-    perturbation: np.ndarray | None
-
-
 class RobotEnv:
-    """`reset(case) -> obs`, `get_obs()`, `submit_actions` / `run_until` (or the blocking
-    `exec_actions`), `home()`, recording, safety.
+    """`reset(case) -> obs`, `get_obs()`, `submit_actions`, `run_until`, `home()`, recording, safety.
 
     `scene` puts the table in a case and judges success: the simulation's `SimScene`, or on hardware
     an `OperatorScene` (a person arranges the case, people judge success). Every control tick the
-    env polls the robot state and each camera into short timestamped histories; `get_obs` aligns the robot state to each
-    frame's capture time. Queued actions are sent at their times by whoever runs the loop: the
-    caller's `run_until` (simulation: time stands still in between) or, with `control_thread`
-    (hardware), a thread of the env's own, so the arm keeps moving while the policy thinks.
+    env polls the robot state and each camera into its `ObservationHistory`; `get_obs` aligns the
+    robot state to each frame's capture time. Actions are handed over one way: `submit_actions`, a
+    chunk with the times they are due (teleoperation's one target per tick is a one-action chunk:
+    `send_target`). They wait in an `ActionSchedule` and are sent at their times by whoever runs the
+    loop: the caller's `run_until` (simulation: time stands still in between) or, with
+    `control_thread` (hardware), a thread of the env's own, so the arm keeps moving while the policy
+    thinks. Each command sent while recording is a tick of the episode's `Recording`.
     """
 
     def __init__(self, robot: Robot, cameras: dict[str, Camera], clock: Clock, *, settings: EnvSettings | None = None,
@@ -141,9 +75,8 @@ class RobotEnv:
         self.seed = int(self.settings.seed)
         self._replay_buffer = replay_buffer  # a ReplayBuffer, a path or None
         self._owns_buffer = False
-        self._states: deque[RobotState] = deque(maxlen=history_len)
-        self._frames: dict[str, deque[Frame]] = {k: deque(maxlen=history_len) for k in self.cameras}
-        self._recording: _Recording | None = None
+        self.history = ObservationHistory(list(self.cameras), history_len)
+        self._recording: Recording | None = None
         self._last_target: np.ndarray | None = None  # the last target recorded ...
         self._last_sent: np.ndarray | None = None  # ... and sent (they differ only under noise injection)
         self._last_pwm: float | None = None
@@ -151,7 +84,7 @@ class RobotEnv:
         self.case: int | None = None
         self.stats = EpisodeStats()
         self.home_config = self.settings.home
-        self._queue: deque[_Queued] = deque()
+        self._schedule = ActionSchedule()
         self._next_tick = float("inf")  # no control ticks before the first reset
         self._lock = threading.RLock()
         self._control_error: BaseException | None = None
@@ -204,38 +137,16 @@ class RobotEnv:
             raise UnsafeActionError(f"robot reported a non-finite state: pose={state.eef_pose}, pwm={state.gripper_pwm}")
         if self.robot_obs_latency_s:
             state = RobotState(state.timestamp - self.robot_obs_latency_s, state.eef_pose, state.gripper_pwm)
-        self._states.append(state)
+        self.history.add_state(state)
         now = self.clock.now()
         for name, cam in self.cameras.items():
             frame = cam.read()
-            history = self._frames[name]
-            if history and frame.timestamp <= history[-1].timestamp:
+            newest = self.history.newest_frame(name)
+            if newest is not None and frame.timestamp <= newest.timestamp:
                 self.stats.repeated_frames += 1
             elif now - frame.timestamp > self.control_period:
                 self.stats.late_frames += 1
-            if not history or frame.timestamp > history[-1].timestamp:
-                history.append(frame)
-
-    @staticmethod
-    def _at_or_before(items, t: float):
-        """The newest item whose timestamp is <= t (the oldest one if none is)."""
-        best = items[0]
-        for item in items:
-            if item.timestamp <= t + 1e-9:
-                best = item
-            else:
-                break
-        return best
-
-    def _reference_times(self, n_steps: int) -> np.ndarray:
-        source = self._frames[next(iter(self.cameras))] if self.cameras else self._states
-        times = [x.timestamp for x in list(source)[-n_steps:]]
-        return np.array([times[0]] * (n_steps - len(times)) + times, np.float64)
-
-    def _aligned(self, t: float) -> tuple[RobotState, dict[str, Frame]]:
-        """The robot state and each camera's frame at (the newest at or before) time `t`."""
-        return (self._at_or_before(self._states, t),
-                {name: self._at_or_before(self._frames[name], t) for name in self.cameras})
+            self.history.add_frame(name, frame)
 
     def get_obs(self, n_steps: int = 1) -> dict[str, np.ndarray]:
         """The last `n_steps` frames per camera (a policy's n_obs_steps), the robot state at each frame's
@@ -244,19 +155,13 @@ class RobotEnv:
             raise ValueError(f"RobotEnv.get_obs: n_steps must be >= 1, got {n_steps}")
         with self._lock:
             self._raise_control_error()
-            if not self._states:
+            if self.history.empty:
                 raise RuntimeError("RobotEnv.get_obs before reset()")
-            times = self._reference_times(n_steps)
-            steps = [self._aligned(t) for t in times]
-        obs = {name: np.stack([frames[name].rgb for _, frames in steps]) for name in self.cameras}
-        obs["robot_eef_pose"] = np.stack([state.eef_pose for state, _ in steps]).astype(np.float32)
-        obs["robot_gripper_pwm"] = np.array([[state.gripper_pwm] for state, _ in steps], np.float32)
-        obs["timestamp"] = times
-        return obs
+            return self.history.window(n_steps)
 
     def robot_state(self) -> RobotState:
         with self._lock:
-            return self._states[-1]
+            return self.history.latest_state
 
     # ---- episodes ----------------------------------------------------------------------------
     def reset(self, case: int | None = None, seed: int | None = None) -> dict[str, np.ndarray]:
@@ -273,14 +178,13 @@ class RobotEnv:
     def _begin(self) -> None:
         """Fresh histories and counts, no queued actions, the arm's targets where it is now."""
         with self._lock:
-            self._queue.clear()
-            for history in (self._states, *self._frames.values()):
-                history.clear()
+            self._schedule.clear()
+            self.history.clear()
             now = self.clock.now()
             self.stats = EpisodeStats()
             self._poll()
             self._next_tick = now + self.control_period
-            state = self._states[-1]
+            state = self.history.latest_state
             self._last_target = self._last_sent = state.eef_pose.copy()
             self._last_pwm = state.gripper_pwm
 
@@ -295,7 +199,7 @@ class RobotEnv:
         start = self.robot_state().eef_pose
         for pose in homing_path(start, np.asarray(cfg.pose, float), cfg.speed_m_s * self.control_period,
                                 cfg.speed_rad_s * self.control_period):
-            self.send_target(np.r_[pose, self.robot.pwm.open_us])
+            send_target(self, np.r_[pose, self.robot.pwm.open_us])
         deadline = self.clock.now() + cfg.timeout_s
         while not cfg.reached(self.robot_state().eef_pose):
             if self.clock.now() >= deadline:
@@ -314,7 +218,7 @@ class RobotEnv:
         meta = {**base, **(meta or {})}
         writer = [EpisodeWriter(self._replay_buffer)] if self._replay_buffer is not None else []
         with self._lock:  # the control thread records each action it sends
-            self._recording = _Recording(meta, [*writer, *sinks], started=self.clock.now())
+            self._recording = Recording(meta, [*writer, *sinks], started=self.clock.now())
             self.stats = EpisodeStats()
 
     @property
@@ -350,16 +254,10 @@ class RobotEnv:
         return self.scene.is_success()
 
     # ---- actions -----------------------------------------------------------------------------
-    def send_target(self, action: np.ndarray, perturbation: np.ndarray | None = None) -> dict[str, int]:
-        """One (7,) target for the arm to head for at once, as teleoperation and homing give it every
-        tick: due one control period plus the robot's command latency from now (the earliest due time
-        it can keep with a full period to get there); returns at the next control tick, not at the
-        (later) due time. `perturbation` (3,): as in `submit_actions`."""
-        now = self.clock.now()
-        return self.exec_actions(np.asarray(action, np.float64)[None],
-                                 np.array([now + self.control_period + self.robot_action_latency_s]),
-                                 None if perturbation is None else np.asarray(perturbation, np.float64)[None],
-                                 until=now + self.control_period)
+    def earliest_due(self) -> float:
+        """The earliest time an action handed over now can be due and kept: one control period plus the
+        robot's command latency from now (a full period to get there)."""
+        return self.clock.now() + self.control_period + self.robot_action_latency_s
 
     def submit_actions(self, actions: np.ndarray, timestamps: np.ndarray,
                        perturbations: np.ndarray | None = None) -> Submitted:
@@ -382,19 +280,16 @@ class RobotEnv:
                 if perturbations is not None:
                     perturbations = np.asarray(perturbations, np.float64)
                     if perturbations.shape != (len(actions), 3) or not np.all(np.isfinite(perturbations)):
-                        raise ValueError(f"exec_actions: perturbations must be finite with shape ({len(actions)}, 3), "
+                        raise ValueError(f"submit_actions: perturbations must be finite with shape ({len(actions)}, 3), "
                                          f"got {perturbations.shape}")
                 plan = schedule_actions(actions, timestamps, now, self.action_horizon_s, self.robot_action_latency_s)
-                plan.counts.superseded = len(self._queue)
+                plan.counts.superseded = len(self._schedule)
                 self.stats.counts.add(plan.counts)
                 if self.stats.counts.rejected_nonfinite > self.safety.max_nonfinite_per_episode:
                     limit = self.safety.max_nonfinite_per_episode
                     raise UnsafeActionError(f"{self.stats.counts.rejected_nonfinite} non-finite actions this episode "
                                             f"(limit safety.max_nonfinite_per_episode={limit})")
-                lead = self.robot_action_latency_s + self.control_period
-                self._queue = deque(
-                    _Queued(max(now, t - lead), float(t), action, None if perturbations is None else perturbations[i])
-                    for t, action, i in zip(plan.timestamps, plan.actions, plan.indices))
+                self._schedule.replace(plan, now, self.robot_action_latency_s + self.control_period, perturbations)
                 self._wake.set()
         except BaseException:
             self.robot.stop()
@@ -420,33 +315,15 @@ class RobotEnv:
             self.robot.stop()
             raise
 
-    def exec_actions(self, actions: np.ndarray, timestamps: np.ndarray, perturbations: np.ndarray | None = None,
-                     until: float | None = None) -> dict[str, int]:
-        """`submit_actions`, then `run_until(until)` (default: until the last kept action is due);
-        returns this call's counts. If nothing could be queued the arm holds still for one control
-        period.
-        """
-        before = self.stats.counts.copy()
-        now = self.clock.now()
-        submitted = self.submit_actions(actions, timestamps, perturbations)
-        if not len(submitted.kept):
-            self.robot.stop()
-            until = now + self.control_period
-        elif until is None:
-            until = float(np.asarray(timestamps, np.float64)[submitted.kept[-1]])  # kept are in due order
-        self.run_until(until)
-        return self.stats.counts.minus(before).as_dict()
-
     def cancel_actions(self) -> int:
         """Drop the queued actions not sent yet (counted as superseded); returns how many."""
         with self._lock:
-            n = len(self._queue)
+            n = self._schedule.clear()
             self.stats.counts.superseded += n
-            self._queue.clear()
         return n
 
     def _next_event(self) -> float:
-        return min(self._next_tick, self._queue[0].send_at) if self._queue else self._next_tick
+        return min(self._next_tick, self._schedule.next_send_time())
 
     def _run_due(self, now: float) -> None:
         """Poll if a control tick is due, then send every queued action whose time has come."""
@@ -457,8 +334,7 @@ class RobotEnv:
                 missed = int((now - self._next_tick) // self.control_period) + 1
                 self.stats.missed_ticks += missed
                 self._next_tick += missed * self.control_period
-        while self._queue and self._queue[0].send_at <= now + 1e-9:
-            item = self._queue.popleft()
+        for item in self._schedule.pop_due(now):
             command_time = item.due - self.robot_action_latency_s
             if command_time <= now + 1e-9:  # late (wall clock): it could no longer be there in time
                 self.stats.counts.dropped_stale += 1
@@ -478,15 +354,8 @@ class RobotEnv:
         self.stats.ticks += 1
 
     def _record(self, action: np.ndarray) -> None:
-        state, frames = self._aligned(self._reference_times(1)[-1])
-        tick = Tick(float(self.clock.now()), state, frames, np.asarray(action, np.float32))
-        recording = self._recording
-        replaces_last = tick.timestamp <= recording.last_time
-        for sink in recording.sinks:
-            sink.add(tick, replaces_last)
-        if not replaces_last:
-            recording.ticks += 1
-            recording.last_time = tick.timestamp
+        state, frames = self.history.aligned(self.history.reference_times(1)[-1])
+        self._recording.add(Tick(float(self.clock.now()), state, frames, np.asarray(action, np.float32)))
 
     def hold_action(self) -> np.ndarray:
         """The (7,) action that keeps the arm where it was last sent (used while a clutch is engaged)."""
@@ -515,3 +384,17 @@ class RobotEnv:
         if exc_type is not None:
             self.robot.stop()
         self.close()
+
+
+def send_target(env: RobotEnv, action: np.ndarray, perturbation: np.ndarray | None = None) -> Submitted:
+    """Teleoperation's and homing's tick: one (7,) target for the arm to head for at once, handed over as a
+    one-action chunk due as early as it can be kept (`env.earliest_due()`), then one control period passes
+    (the call returns at the next control tick, not at the later due time). A target that cannot be
+    queued (non-finite) leaves the arm stopped for that period. `perturbation` (3,): as in `submit_actions`."""
+    now = env.clock.now()
+    submitted = env.submit_actions(np.asarray(action, np.float64)[None], np.array([env.earliest_due()]),
+                                   None if perturbation is None else np.asarray(perturbation, np.float64)[None])
+    if not len(submitted.kept):
+        env.robot.stop()
+    env.run_until(now + env.control_period)
+    return submitted
