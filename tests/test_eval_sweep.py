@@ -357,8 +357,39 @@ def test_task_evaluates_the_policy_on_another_tasks_scenes_where_cameras_and_act
     assert summary["overall"]["n"] == 2  # two checkpoints, one case, one trial
     assert "- evaluated on task basketball's scenes (the policy was trained on pick_place)" in \
         open(os.path.join(eval_dir, "report.md")).read()
-    with pytest.raises(VoteStoreError, match=r"task: stored \"basketball\" vs now None"):  # not resumed as pick_place
+    with pytest.raises(VoteStoreError, match=r"task: stored \"basketball\" vs now null"):  # not resumed as pick_place
         evaluate(_compose_eval(eval_overrides(tiny_run, eval_dir, cases="[0]", n_trials=1)))
+
+
+def test_the_protocol_is_versioned_and_an_eval_dir_from_before_versions_resumes(tiny_run, tmp_path):
+    """Protocol 2 stores every entry and its version; an eval dir begun before versions (version 1: an optional
+    entry only where it was used, no version) resumes under its own rule without re-running a trial; a version
+    this code does not know is refused."""
+    from diffusion_framework.eval.evaluate import evaluate
+    from diffusion_framework.eval.plan import PROTOCOL_VERSION, UNUSED_IN_V1
+    from diffusion_framework.eval.votes import stored_protocol
+
+    eval_dir = str(tmp_path / "eval")
+    cfg = _compose_eval(eval_overrides(tiny_run, eval_dir, cases="[0]", n_trials=1))
+    first = evaluate(cfg)
+    db_path = os.path.join(eval_dir, "votes.sqlite")
+    stored = stored_protocol(db_path)
+    assert stored["version"] == PROTOCOL_VERSION == 2 and stored["heldout_trials"] == 0 and stored["task"] is None
+    assert set(UNUSED_IN_V1) <= set(stored)
+
+    with sqlite3.connect(db_path) as db:  # as a version-1 eval dir stored it
+        unused = [k for k, v in UNUSED_IN_V1.items() if stored[k] == v]
+        db.executemany("DELETE FROM meta WHERE key = ?", [("version",), *((k,) for k in unused)])
+    trial_files = sorted(str(p) for p in (tmp_path / "eval" / "trials").rglob("trial.json"))
+    resumed = evaluate(cfg)
+    assert resumed["overall"] == first["overall"] and resumed["best"]["checkpoint"] == first["best"]["checkpoint"]
+    assert sorted(str(p) for p in (tmp_path / "eval" / "trials").rglob("trial.json")) == trial_files  # none re-run
+    assert "version" not in stored_protocol(db_path)
+
+    with sqlite3.connect(db_path) as db:
+        db.execute("INSERT INTO meta (key, value) VALUES ('version', '3')")
+    with pytest.raises(ValueError, match="protocol version 3; this code knows versions 1 and 2"):
+        evaluate(cfg)
 
 
 def _same_layout(a, b):

@@ -1,7 +1,8 @@
 """Evaluate a training run: sweep its checkpoints through a RobotEnv, vote, write the report.
 
-``evaluate(cfg)`` is what ``eval_real.py`` calls with the composed ``conf/eval_real.yaml``.
-Optionally the chosen checkpoint is evaluated again on held-out trials (``heldout_trials``),
+``evaluate(cfg)`` is what ``eval_real.py`` calls with the composed ``conf/eval_real.yaml``: it settles
+the settings into an `EvalPlan` (eval/plan.py) before anything runs, opens the env and the vote store
+with the plan's versioned protocol, sweeps, and reports. Optionally the chosen checkpoint is evaluated again on held-out trials (``heldout_trials``),
 and the sim's layouts are drawn from another seed than training's (``case_seed``). The result is
 shared as a wandb run (``logging.*``, offline by default: eval/wandb_report.py).
 """
@@ -20,12 +21,14 @@ from diffusion_framework.common.plain import plain
 from diffusion_framework.common.checks import COUNT, INDEX, check
 from diffusion_framework.common.manifest import RunManifest, policy_file_path, read_manifest, run_dir_of
 from diffusion_framework.env.config import SimEnvConfig
+from diffusion_framework.env.env import TaskInfo
 from diffusion_framework.eval.ballot import PanelBallot, TerminalBallot, ballot_protocol, ballot_session, make_ballot
+from diffusion_framework.eval.plan import PROTOCOL_VERSION, EvalPlan
 from diffusion_framework.eval.report import EvalInfo, choose_best, heldout_markdown, markdown_table, write_report
 from diffusion_framework.eval.rollout import RolloutConfig, StopKey, run_rollout
 from diffusion_framework.eval.sweep import (CheckpointInfo, ParallelTrialRunner, RolloutResult, TrialRunner, TrialSpec,
                                              find_checkpoints, planned_seeds, run_heldout, run_sweep)
-from diffusion_framework.eval.votes import FILENAME, TrialKey, VoteStore
+from diffusion_framework.eval.votes import FILENAME, TrialKey, VoteStore, stored_protocol
 from diffusion_framework.eval.vpr import VPRTable
 from diffusion_framework.eval.wandb_report import share_evaluation
 
@@ -83,22 +86,6 @@ def workers_of(cfg: DictConfig, ballot) -> int:
         raise ValueError(f"workers={value}: ballot={ballot.name} has people vote on one trial at a time; "
                          "parallel trials need ballot=sim: set workers=1")
     return value
-
-
-def optional_protocol(heldout_trials: int, layouts: Mapping[str, Any] | None,
-                      operator_evaluators: list[str], operator_arranger: str | None,
-                      evaluated_task: str | None) -> dict[str, Any]:
-    """Protocol entries of the optional features, present only when used (older eval dirs still resume)."""
-    extra: dict[str, Any] = {"heldout_trials": heldout_trials} if heldout_trials else {}
-    if evaluated_task:
-        extra["task"] = evaluated_task
-    if layouts:
-        extra["case_seed"] = layouts["case_seed"]
-    if operator_evaluators:
-        extra["operator_evaluators"] = operator_evaluators
-    if operator_arranger:
-        extra["operator_arranger"] = operator_arranger
-    return extra
 
 
 NOT_PEOPLE = ("sim", "unknown")  # operator/arranger names that are nobody: the simulation, metadata never given
@@ -260,13 +247,6 @@ def rollout_config(cfg_rollout, task_time_limit_s: float, episodes_path: str, si
     return rollout.for_trials(task_time_limit_s, episodes_path)
 
 
-def optional_timing(rollout: RolloutConfig) -> dict[str, Any]:
-    """Protocol entries only where they differ from the defaults (older eval dirs resume unchanged)."""
-    return {k: v for k, v in (("actions_per_inference", rollout.actions_per_inference),
-                              ("inference_s", rollout.inference_s), ("network_s", rollout.network_s))
-            if v not in (None, 0.0)}
-
-
 @dataclass
 class EvalRealConfig:
     """eval_real.yaml's settings (`python eval_real.py run_dir=<run> n_trials=5`), beside its `env` and
@@ -359,14 +339,23 @@ def load_for_eval(path: str, pcfg: DictConfig) -> tuple[Any, DictConfig]:
     return policy, policy_cfg
 
 
-def evaluate(cfg: DictConfig) -> dict[str, Any]:
-    """Sweep, vote and report; returns the summary written to ``<eval_dir>/summary.json``."""
-    from diffusion_framework.env.factory import make_env
+def eval_cases(cases: list[int] | None, task: TaskInfo) -> list[int]:
+    """`cases=` checked against the task's (default: every case)."""
+    chosen = [int(c) for c in cases] if cases is not None else list(range(task.n_cases))
+    bad = [c for c in chosen if not 0 <= c < task.n_cases]
+    if bad:
+        raise ValueError(f"cases={chosen}: {bad} not in 0..{task.n_cases - 1} (task {task.name})")
+    return chosen
+
+
+def plan_evaluation(cfg: DictConfig, ballot) -> EvalPlan:
+    """eval_real.yaml settled into a plan before anything runs: the checkpoints found, the task whose scenes
+    the trials use (its layouts drawn), the cases checked, the evaluators and the arranger checked against who
+    collected the training data, the policy settings resolved on this machine; a refusal names the setting."""
+    from diffusion_framework.env.factory import task_info
     from diffusion_framework.policy.loading import read_policy_config
 
     checkpoints = find_checkpoints(cfg.run_dir, plain(cfg.checkpoints))
-    eval_dir = cfg.eval_dir or os.path.join(str(cfg.run_dir), "eval")
-    heldout_trials = cfg.heldout_trials
     run_dir = run_dir_of(checkpoints[0].path)
     manifest = read_manifest(run_dir)
     evaluators = [str(e) for e in cfg.evaluators]
@@ -376,57 +365,62 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     arranges_own_data = operator_arranger(arranger, manifest, allowed, run_dir)
     train_cfg = read_policy_config(policy_file_path(checkpoints[0].path))
     other_task = cfg.get("task")
-    evaluated_on = None if other_task is None else str(other_task.name)
     task_cfg, layouts = eval_task(evaluated_task(train_cfg.task, other_task), cfg.case_seed)
+    return EvalPlan(checkpoints=checkpoints, run_dir=run_dir, eval_dir=cfg.eval_dir or os.path.join(str(cfg.run_dir), "eval"),
+                    manifest=manifest, shape_meta=plain(train_cfg.task.shape_meta), task_cfg=task_cfg,
+                    evaluated_on=None if other_task is None else str(other_task.name), layouts=layouts,
+                    cases=eval_cases(plain(cfg.cases), task_info(task_cfg)), n_trials=int(cfg.n_trials),
+                    heldout_trials=int(cfg.heldout_trials), seed=int(cfg.seed), evaluators=evaluators,
+                    arranger=arranger, judges_own_data=judges_own_data, arranges_own_data=arranges_own_data,
+                    policy_settings=resolve_policy_settings(cfg.policy),  # the protocol records what ran, not `auto`
+                    workers=workers_of(cfg, ballot))
+
+
+def evaluate(cfg: DictConfig) -> dict[str, Any]:
+    """Plan, sweep, vote and report; returns the summary written to ``<eval_dir>/summary.json``."""
+    from diffusion_framework.env.factory import make_env
+
+    ballot = make_ballot(plain(cfg.ballot), [str(e) for e in cfg.evaluators])
+    plan = plan_evaluation(cfg, ballot)
     pcfg = cfg.policy
-    policy_settings = resolve_policy_settings(pcfg)  # the protocol records what ran, not `auto`
-    ballot = make_ballot(plain(cfg.ballot), evaluators)
-    workers = workers_of(cfg, ballot)
-    episodes_path = os.path.join(eval_dir, "rollouts.zarr")
-    in_this_process = episodes_path if cfg.rollout.record_video and workers == 1 else None  # else: the pool's
-    with make_env(cfg.env, task_cfg, replay_buffer_path=in_this_process) as env:
-        if layouts and not env.scene.simulated:
-            raise ValueError(f"case_seed={layouts['case_seed']}: only the simulation (env=sim) draws layouts; "
+    episodes_path = os.path.join(plan.eval_dir, "rollouts.zarr")
+    in_this_process = episodes_path if cfg.rollout.record_video and plan.workers == 1 else None  # else: the pool's
+    with make_env(cfg.env, plan.task_cfg, replay_buffer_path=in_this_process) as env:
+        if plan.layouts and not env.scene.simulated:
+            raise ValueError(f"case_seed={plan.layouts['case_seed']}: only the simulation (env=sim) draws layouts; "
                              "on hardware set case_seed=null")
-        task = env.task
-        cases = [int(c) for c in plain(cfg.cases)] if cfg.cases is not None else list(range(task.n_cases))
-        bad = [c for c in cases if not 0 <= int(c) < task.n_cases]
-        if bad:
-            raise ValueError(f"cases={cases}: {bad} not in 0..{task.n_cases - 1} (task {task.name})")
-        rollout = rollout_config(cfg.rollout, task.time_limit_s, episodes_path, simulated=env.scene.simulated)
-        protocol = {"seed": int(cfg.seed), "ballot": ballot_protocol(plain(cfg.ballot)), "policy": policy_settings,
-                    "time_limit_s": rollout.time_limit_s, "latency_s": rollout.latency_s,
-                    **optional_timing(rollout),
-                    "env": plain(cfg.env),
-                    **optional_protocol(heldout_trials, layouts, judges_own_data, arranges_own_data,
-                                       evaluated_on)}
+        rollout = rollout_config(cfg.rollout, env.task.time_limit_s, episodes_path, simulated=env.scene.simulated)
+        votes_path = os.path.join(plan.eval_dir, FILENAME)
+        stored = stored_protocol(votes_path)
+        protocol = plan.protocol(rollout, ballot_protocol(plain(cfg.ballot)), plain(cfg.env),
+                                 version=(stored or {}).get("version", 1 if stored else PROTOCOL_VERSION))
         make_runner = functools.partial(policy_runner, load=functools.partial(load_for_eval, pcfg=pcfg),
-                                        rollout=rollout, shape_meta=plain(train_cfg.task.shape_meta),
-                                        stop_key=cfg.stop_key, arranger=arranger)
-        log.info("evaluating %d checkpoints x %d cases x %d trials into %s%s", len(checkpoints), len(cases),
-                 cfg.n_trials, eval_dir, f" with {workers} worker processes" if workers > 1 else "")
-        with VoteStore(os.path.join(eval_dir, FILENAME), evaluators, protocol) as store, \
-                ballot_session(ballot, store), \
-                trial_runner(workers, env, make_runner, functools.partial(make_env, cfg.env, task_cfg),
+                                        rollout=rollout, shape_meta=plan.shape_meta, stop_key=cfg.stop_key,
+                                        arranger=plan.arranger)
+        log.info("evaluating %d checkpoints x %d cases x %d trials into %s%s", len(plan.checkpoints), len(plan.cases),
+                 plan.n_trials, plan.eval_dir, f" with {plan.workers} worker processes" if plan.workers > 1 else "")
+        with VoteStore(votes_path, plan.evaluators, protocol) as store, ballot_session(ballot, store), \
+                trial_runner(plan.workers, env, make_runner, functools.partial(make_env, cfg.env, plan.task_cfg),
                              rollout.episodes_path) as runner:
-            sweep = {"store": store, "ballot": ballot, "run_trial": runner, "eval_dir": eval_dir,
+            sweep = {"store": store, "ballot": ballot, "run_trial": runner, "eval_dir": plan.eval_dir,
                      "progress": bool(cfg.progress)}
-            table = run_sweep(checkpoints, cases, int(cfg.n_trials), seed=int(cfg.seed), **sweep)
-            heldout = evaluate_heldout(table, checkpoints, cases, int(cfg.n_trials), heldout_trials,
-                                       seed=int(cfg.seed), **sweep)
+            table = run_sweep(plan.checkpoints, plan.cases, plan.n_trials, seed=plan.seed, **sweep)
+            heldout = evaluate_heldout(table, plan.checkpoints, plan.cases, plan.n_trials, plan.heldout_trials,
+                                       seed=plan.seed, **sweep)
             trials = [{"checkpoint": o.checkpoint, "case": o.case, "trial": o.trial,
                        **store.rollout(TrialKey(o.checkpoint, o.case, o.trial))} for o in store.outcomes()]
-    info = EvalInfo(run_dir=str(cfg.run_dir), **run_description(manifest), evaluators=evaluators, ballot=ballot.name,
-                    n_trials=int(cfg.n_trials), cases=cases, time_limit_s=rollout.time_limit_s,
+    info = EvalInfo(run_dir=str(cfg.run_dir), **run_description(plan.manifest), evaluators=plan.evaluators,
+                    ballot=ballot.name, n_trials=plan.n_trials, cases=plan.cases, time_limit_s=rollout.time_limit_s,
                     policy=f"{'EMA' if pcfg.use_ema else 'raw'} weights, {pcfg.scheduler} {pcfg.num_inference_steps} "
-                           f"steps, {policy_settings['precision']} on {policy_settings['device']}", heldout_trials=heldout_trials, layouts=layouts,
-                    operator_evaluators=judges_own_data, operator_arranger=arranges_own_data,
-                    evaluated_task=evaluated_on)
-    summary = write_report(eval_dir, table, checkpoints, info, heldout=heldout, trials=trials)
-    share_evaluation(cfg.logging, eval_dir, run_dir, summary)
+                           f"steps, {plan.policy_settings['precision']} on {plan.policy_settings['device']}",
+                    heldout_trials=plan.heldout_trials, layouts=plan.layouts,
+                    operator_evaluators=plan.judges_own_data, operator_arranger=plan.arranges_own_data,
+                    evaluated_task=plan.evaluated_on)
+    summary = write_report(plan.eval_dir, table, plan.checkpoints, info, heldout=heldout, trials=trials)
+    share_evaluation(cfg.logging, plan.eval_dir, plan.run_dir, summary)
     best = summary["best"]
-    log.info("VPR per checkpoint and case:\n%s\nbest: %s\nreport: %s", markdown_table(table, checkpoints),
-             best["note"] if best else "none (no complete trial)", os.path.join(eval_dir, "report.md"))
+    log.info("VPR per checkpoint and case:\n%s\nbest: %s\nreport: %s", markdown_table(table, plan.checkpoints),
+             best["note"] if best else "none (no complete trial)", os.path.join(plan.eval_dir, "report.md"))
     if heldout is not None:
         log.info("%s on the sweep trials it was chosen on (biased upwards by the choice) and on held-out trials:\n%s",
                  best["checkpoint"], heldout_markdown(table, heldout, best["checkpoint"]))

@@ -30,7 +30,7 @@ import sqlite3
 import stat
 import threading
 import time
-from contextlib import contextmanager
+from contextlib import closing, contextmanager
 from dataclasses import dataclass
 from typing import Any, Callable, Iterator, Mapping, Sequence, TypeVar
 
@@ -115,6 +115,18 @@ class TrialKey:
 
     def __str__(self) -> str:
         return f"{self.checkpoint} case {self.case} trial {self.trial}"
+
+
+def stored_protocol(path: str | os.PathLike) -> dict[str, Any] | None:
+    """The protocol an existing vote store fixed (its evaluators included), or None where there is none yet."""
+    if not os.path.exists(path):
+        return None
+    with closing(sqlite3.connect(os.fspath(path))) as db:
+        try:
+            rows = db.execute("SELECT key, value FROM meta").fetchall()
+        except sqlite3.OperationalError:  # created, never written: no tables yet
+            return None
+    return {k: json.loads(v) for k, v in rows} or None
 
 
 class VoteStore:
