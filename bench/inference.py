@@ -1,6 +1,6 @@
 """Observation-to-action-chunk latency (batch 1) per architecture and sampler on the CPU, and where it goes.
 
-    python bench/inference.py [--calls 15] [--threads 2] [--arch resnet18-transformer]
+    python bench/inference.py [--calls 15] [--threads 2] [--arch res18_transformer]
     python bench/inference.py --baseline 1fa1308 [--rounds 2]   # beside another revision's code, as ratios
     python bench/inference.py --profile                          # milliseconds per part of one call
     python bench/inference.py --precision fp32,bf16              # weights in bfloat16 (CPUs with AMX) beside fp32
@@ -12,7 +12,7 @@
 DDPM-100, DDIM-16, DDIM-10, DPM-Solver++-5 and UniPC-5 for each Table I architecture (two 96x96
 cameras, 84x84 centre crop, horizon 16, paper-size configs). The encoder and the denoiser's
 observation part ("condition") run once per call; only the denoiser step and the sampler step loop.
-Target: resnet18-transformer with DDIM-10 at most 100 ms p50, for 10 Hz control on a PC without a
+Target: res18_transformer with DDIM-10 at most 100 ms p50, for 10 Hz control on a PC without a
 GPU. --demo: the README demo's policy instead (experiment=cpu_demo: Res18/UNet, 32x32 cameras, one
 frame). --compile-cache: per architecture and sampler, two fresh processes share a new, empty
 TORCHINDUCTOR_CACHE_DIR (under --cache-dir, else a temporary one) and each times its policy's first
@@ -39,7 +39,7 @@ from bench.policy_common import (IMAGE_SIZE, N_OBS_STEPS, TABLE1, arch_name, com
 from diffusion_framework.policy.parts import make_policy  # noqa: E402
 
 SAMPLERS = [("ddpm", 100), ("ddim", 16), ("ddim", 10), ("dpmsolver++", 5), ("unipc", 5)]
-TARGET = {"arch": "resnet18-transformer", "sampler": "ddim-10", "p50_ms": 100.0}
+TARGET = {"arch": "res18_transformer", "sampler": "ddim-10", "p50_ms": 100.0}
 PARTS = ["encoder", "condition", "denoiser step", "sampler step"]
 DEMO = {"extra": ["experiment=cpu_demo"], "image_size": 32, "n_obs_steps": 1}  # the README demo's policy
 DEMO_ARCH = ("resnet18", "unet")

@@ -14,14 +14,17 @@ try:
 except ModuleNotFoundError:  # a revision before the data contract (bench/baseline.py): the same values
     ACTION_DIM, CAMERA_KEYS, POSE, PWM = 7, ("camera_0", "camera_1"), slice(0, 6), 6
 
-TABLE1 = [("resnet18", "unet"), ("resnet18", "transformer"), ("resnet34", "transformer"),
-          ("fpn_resnet34", "transformer")]
+# Table I's architectures by their id (conf/experiment/table1/<id>.yaml), as encoder and denoiser choices
+TABLE1_IDS = {("resnet18", "unet"): "res18_unet", ("resnet18", "transformer"): "res18_transformer",
+              ("resnet34", "transformer"): "res34_transformer", ("fpn_resnet34", "transformer"): "fpn_transformer"}
+TABLE1 = list(TABLE1_IDS)
 IMAGE_SIZE = 96  # crop_ratio 0.875 -> 84x84
 HORIZON, N_OBS_STEPS = 16, 2
 
 
 def arch_name(encoder: str, denoiser: str) -> str:
-    return f"{encoder}-{denoiser}"
+    """The architecture's id (`--arch`, the JSON lines' `arch`)."""
+    return TABLE1_IDS[(encoder, denoiser)]
 
 
 def compose_arch(encoder: str, denoiser: str, extra: list[str] = (), image_size: int = IMAGE_SIZE,

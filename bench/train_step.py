@@ -1,6 +1,6 @@
 """Training throughput (samples/s) of the Table I architectures on the CPU, and where a step's time goes.
 
-    python bench/train_step.py [--steps 3] [--batch 32] [--threads 2] [--arch resnet18-unet]
+    python bench/train_step.py [--steps 3] [--batch 32] [--threads 2] [--arch res18_unet]
     python bench/train_step.py --demo                          # the README demo's step (experiment=cpu_demo)
     python bench/train_step.py --baseline 1fa1308 [--rounds 2] # beside another revision's code, as a ratio
     python bench/train_step.py --compare training.amp=true     # beside a config change (bf16 autocast), as a ratio

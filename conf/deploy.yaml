@@ -1,5 +1,5 @@
 # Run one chosen policy on the arm (or the sim), episode after episode, without a vote sweep.
-#   python deploy.py env=sim run_dir=outputs/train/pick_place/resnet18-transformer/<time> n_episodes=10
+#   python deploy.py env=sim run_dir=outputs/train/pick_place/res18_transformer/<time> n_episodes=10
 #     (run_dir: its eval/best.ckpt, the checkpoint eval_real.py chose, else checkpoints/latest.ckpt)
 #   python deploy.py env=real policy_path=<run>/eval/best.safetensors arranger=ann supervisor=bob
 #   python deploy.py env=sim run_dir=<run> record=true dataset_path=data/pick_place_rollouts.zarr n_episodes=50

@@ -1,5 +1,5 @@
 # Evaluate every checkpoint of a training run and score it by the Voting Positive Rate.
-#   python eval_real.py env=sim run_dir=outputs/train/pick_place/resnet18-transformer/<time>
+#   python eval_real.py env=sim run_dir=outputs/train/pick_place/res18_transformer/<time>
 #   python eval_real.py run_dir=<run> 'checkpoints=[<run>/checkpoints/epoch=0300.ckpt]' n_trials=10
 #   python eval_real.py env=real ballot=terminal run_dir=<run> 'evaluators=[ann,bob,cy,dee]'
 #   python eval_real.py env=sim run_dir=<run> heldout_trials=5 case_seed=1   # + held-out trials, other layouts

@@ -25,9 +25,9 @@ defaults:
 
 hydra:
   run:
-    dir: outputs/train/${df_task_tag:${hydra:overrides.task},${task.name}}/${hydra:runtime.choices.encoder}-${hydra:runtime.choices.denoiser}/${now:%Y-%m-%d_%H-%M-%S}
+    dir: outputs/train/${df_task_tag:${hydra:overrides.task},${task.name}}/${df_arch_tag:${hydra:runtime.choices.encoder},${hydra:runtime.choices.denoiser}}/${now:%Y-%m-%d_%H-%M-%S}
   sweep:
     dir: outputs/train/multirun/${now:%Y-%m-%d_%H-%M-%S}
-    subdir: ${df_task_tag:${hydra:overrides.task},${task.name}}/${hydra:runtime.choices.encoder}-${hydra:runtime.choices.denoiser}
+    subdir: ${df_task_tag:${hydra:overrides.task},${task.name}}/${df_arch_tag:${hydra:runtime.choices.encoder},${hydra:runtime.choices.denoiser}}
   job:
     chdir: false

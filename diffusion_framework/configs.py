@@ -20,6 +20,7 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.errors import ConfigCompositionException
 from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
 
+from diffusion_framework.common.manifest import architecture_id
 from diffusion_framework.common.paths import CONF_DIR
 from diffusion_framework.env.cameras.rigs import OpenCVCameraRig, RealSenseCameraRig, SimCameraRig
 from diffusion_framework.env.collection import CollectConfig
@@ -90,10 +91,12 @@ def task_tag(overrides: list[str] | ListConfig | None, default: str) -> str:
     return "+".join(names) if names else default
 
 
-# train.yaml's run dir names its task(s); registered on import, so whatever composes (an entry point, a
-# SLURM job unpickling its launcher, a test) has it before Hydra starts
+# train.yaml's run dir names its task(s) and architecture; registered on import, so whatever composes (an
+# entry point, a SLURM job unpickling its launcher, a test) has them before Hydra starts
 if not OmegaConf.has_resolver("df_task_tag"):
     OmegaConf.register_new_resolver("df_task_tag", task_tag)
+if not OmegaConf.has_resolver("df_arch_tag"):
+    OmegaConf.register_new_resolver("df_arch_tag", architecture_id)
 
 
 def register_configs() -> None:

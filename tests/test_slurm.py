@@ -63,7 +63,7 @@ def test_a_sweeps_jobs_keep_their_own_run_dirs_and_the_same_command_resumes_them
     # The sweep dir asked for, and nothing timestamped in it: a run dir per job, by job number.
     assert sorted(os.listdir(sweep)) == [".submitit", "multirun.yaml", "pick_place"]
     assert len(glob.glob(str(sweep / ".submitit" / "*_0_result.pkl"))) == 2  # submitit's files, by job id
-    runs = sweep / "pick_place" / "resnet18-unet"
+    runs = sweep / "pick_place" / "res18_unet"
     assert sorted(os.listdir(runs)) == ["0", "1"]
     for num, seed in ((0, 0), (1, 1)):
         run = runs / str(num)
@@ -87,7 +87,7 @@ def test_a_job_of_two_tasks_is_one_training_over_two_ranks(buffer, tmp_path):
     sweep = tmp_path / "sweep"
     finish(start(sweep_command(sweep, buffer, "hydra.launcher.tasks_per_node=2", "dataloader.batch_size=8")))
     assert len(glob.glob(str(sweep / ".submitit" / "*_result.pkl"))) == 2  # a result per task
-    runs = sweep / "pick_place" / "resnet18-unet"
+    runs = sweep / "pick_place" / "res18_unet"
     assert os.listdir(runs) == ["0"]
     assert sorted(os.listdir(runs / "0" / "checkpoints")) == CHECKPOINTS
     payload = torch.load(runs / "0" / "checkpoints" / "latest.ckpt", weights_only=False)
@@ -135,7 +135,7 @@ def task_pid(controller_pid: int) -> int:
 def test_a_job_submitit_requeues_comes_back_in_its_run_dir_and_resumes(buffer, tmp_path):
     sweep, epochs = tmp_path / "sweep", 4
     proc = start(sweep_command(sweep, buffer, f"training.num_epochs={epochs}"))
-    run = sweep / "pick_place" / "resnet18-unet" / "0"
+    run = sweep / "pick_place" / "res18_unet" / "0"
     deadline = time.monotonic() + 300
     while not (run / "checkpoints" / "latest.ckpt").exists():  # epoch 1 is done
         assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()[0][-4000:]

@@ -171,7 +171,7 @@ def test_a_failed_stage_is_recorded_and_the_study_goes_on(tmp_path):
 
 
 def test_cells_and_the_operator_split_of_table1():
-    summary = {"kind": "vpr_eval_summary", "task": "pick_place", "n_demos": 10, "architecture": "resnet18-unet",
+    summary = {"kind": "vpr_eval_summary", "task": "pick_place", "n_demos": 10, "architecture": "Res18/UNet",
                "best": {"vpr": 0.5, "ci_low": 0.2, "ci_high": 0.8, "positives": 2, "n": 4, "checkpoint": "e",
                         "true_success": {"success": 0.75, "positives": 3, "n": 4}}}
     assert vpr_cell(summary) == "0.50 (2/4), true 3/4" and vpr_cell(None) == "-"

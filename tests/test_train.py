@@ -159,7 +159,7 @@ def test_train_py_multi_task_end_to_end(tmp_path):
     env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true", "OMP_NUM_THREADS": "1"}
     result = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr[-3000:]
-    runs = list((tmp_path / "outputs" / "train" / "pick_place+block_pick" / "resnet18-unet").iterdir())
+    runs = list((tmp_path / "outputs" / "train" / "pick_place+block_pick" / "res18_unet").iterdir())
     assert len(runs) == 1
     ckpts = runs[0] / "checkpoints"
     assert sorted(os.listdir(ckpts)) == ["epoch=0002.ckpt", "epoch=0002.safetensors", "epoch=0003.ckpt",

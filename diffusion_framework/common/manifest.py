@@ -15,11 +15,19 @@ from diffusion_framework.common.atomic import write_json_atomically
 
 FILENAME = "manifest.json"
 SCHEMA_VERSION = 1
+# An architecture has one id (`res18_unet`: conf/experiment/table1/, a task's paper.vpr, run dirs, the benches)
+# and one label (`Res18/UNet`: Table I's own, in reports), both from its encoder and denoiser choices.
+ENCODER_IDS = {"resnet18": "res18", "resnet34": "res34", "fpn_resnet34": "fpn"}
 ENCODER_LABELS = {"resnet18": "Res18", "resnet34": "Res34", "fpn_resnet34": "FPN"}
 DENOISER_LABELS = {"unet": "UNet", "transformer": "TF"}
 SPLIT_KEYS = ("path", "train", "val")
 # fields younger than schema version 1: None when an older run's manifest lacks them
 ADDED_LATER = ("arrangers", "precision")
+
+
+def architecture_id(encoder: str, denoiser: str) -> str:
+    """'res18_unet' style id of an architecture (conf/encoder/resnet18.yaml + conf/denoiser/unet.yaml)."""
+    return f"{ENCODER_IDS.get(str(encoder), str(encoder))}_{denoiser}"
 
 
 def architecture_label(encoder: str | None, denoiser: str | None) -> str:
