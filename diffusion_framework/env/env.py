@@ -75,7 +75,7 @@ class RobotEnv:
         self.seed = int(self.settings.seed)
         self._replay_buffer = replay_buffer  # a ReplayBuffer, a path or None
         self._owns_buffer = False
-        self.history = ObservationHistory(list(self.cameras), history_len)
+        self._history = ObservationHistory(list(self.cameras), history_len)
         self._recording: Recording | None = None
         self._last_target: np.ndarray | None = None  # the last target recorded ...
         self._last_sent: np.ndarray | None = None  # ... and sent (they differ only under noise injection)
@@ -137,16 +137,16 @@ class RobotEnv:
             raise UnsafeActionError(f"robot reported a non-finite state: pose={state.eef_pose}, pwm={state.gripper_pwm}")
         if self.robot_obs_latency_s:
             state = RobotState(state.timestamp - self.robot_obs_latency_s, state.eef_pose, state.gripper_pwm)
-        self.history.add_state(state)
+        self._history.add_state(state)
         now = self.clock.now()
         for name, cam in self.cameras.items():
             frame = cam.read()
-            newest = self.history.newest_frame(name)
+            newest = self._history.newest_frame(name)
             if newest is not None and frame.timestamp <= newest.timestamp:
                 self.stats.repeated_frames += 1
             elif now - frame.timestamp > self.control_period:
                 self.stats.late_frames += 1
-            self.history.add_frame(name, frame)
+            self._history.add_frame(name, frame)
 
     def get_obs(self, n_steps: int = 1) -> dict[str, np.ndarray]:
         """The last `n_steps` frames per camera (a policy's n_obs_steps), the robot state at each frame's
@@ -155,13 +155,13 @@ class RobotEnv:
             raise ValueError(f"RobotEnv.get_obs: n_steps must be >= 1, got {n_steps}")
         with self._lock:
             self._raise_control_error()
-            if self.history.empty:
+            if self._history.empty:
                 raise RuntimeError("RobotEnv.get_obs before reset()")
-            return self.history.window(n_steps)
+            return self._history.window(n_steps)
 
     def robot_state(self) -> RobotState:
         with self._lock:
-            return self.history.latest_state
+            return self._history.latest_state
 
     # ---- episodes ----------------------------------------------------------------------------
     def reset(self, case: int | None = None, seed: int | None = None) -> dict[str, np.ndarray]:
@@ -179,12 +179,12 @@ class RobotEnv:
         """Fresh histories and counts, no queued actions, the arm's targets where it is now."""
         with self._lock:
             self._schedule.clear()
-            self.history.clear()
+            self._history.clear()
             now = self.clock.now()
             self.stats = EpisodeStats()
             self._poll()
             self._next_tick = now + self.control_period
-            state = self.history.latest_state
+            state = self._history.latest_state
             self._last_target = self._last_sent = state.eef_pose.copy()
             self._last_pwm = state.gripper_pwm
 
@@ -354,7 +354,7 @@ class RobotEnv:
         self.stats.ticks += 1
 
     def _record(self, action: np.ndarray) -> None:
-        state, frames = self.history.aligned(self.history.reference_times(1)[-1])
+        state, frames = self._history.aligned(self._history.reference_times(1)[-1])
         self._recording.add(Tick(float(self.clock.now()), state, frames, np.asarray(action, np.float32)))
 
     def hold_action(self) -> np.ndarray:
