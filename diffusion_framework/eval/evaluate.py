@@ -2,9 +2,10 @@
 
 ``evaluate(cfg)`` is what ``eval_real.py`` calls with the composed ``conf/eval_real.yaml``: it settles
 the settings into an `EvalPlan` (eval/plan.py) before anything runs, opens the env and the vote store
-with the plan's versioned protocol, sweeps, and reports. Optionally the chosen checkpoint is evaluated again on held-out trials (``heldout_trials``),
-and the sim's layouts are drawn from another seed than training's (``case_seed``). The result is
-shared as a wandb run (``logging.*``, offline by default: eval/wandb_report.py).
+with the plan's versioned protocol, sweeps, and reports. Optionally the chosen checkpoint is
+evaluated again on held-out trials (``heldout_trials``), and the sim's layouts are drawn from
+another seed than training's (``case_seed``). The result is shared as a wandb run (``logging.*``,
+offline by default: eval/wandb_report.py).
 """
 from __future__ import annotations
 
@@ -23,7 +24,7 @@ from diffusion_framework.common.manifest import RunManifest, policy_file_path, r
 from diffusion_framework.env.config import SimEnvConfig
 from diffusion_framework.env.env import TaskInfo
 from diffusion_framework.eval.ballot import PanelBallot, TerminalBallot, ballot_protocol, ballot_session, make_ballot
-from diffusion_framework.eval.plan import PROTOCOL_VERSION, EvalPlan
+from diffusion_framework.eval.plan import EvalPlan, protocol_version
 from diffusion_framework.eval.report import EvalInfo, choose_best, heldout_markdown, markdown_table, write_report
 from diffusion_framework.eval.rollout import RolloutConfig, StopKey, run_rollout
 from diffusion_framework.eval.sweep import (CheckpointInfo, ParallelTrialRunner, RolloutResult, TrialRunner, TrialSpec,
@@ -391,9 +392,8 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
                              "on hardware set case_seed=null")
         rollout = rollout_config(cfg.rollout, env.task.time_limit_s, episodes_path, simulated=env.scene.simulated)
         votes_path = os.path.join(plan.eval_dir, FILENAME)
-        stored = stored_protocol(votes_path)
         protocol = plan.protocol(rollout, ballot_protocol(plain(cfg.ballot)), plain(cfg.env),
-                                 version=(stored or {}).get("version", 1 if stored else PROTOCOL_VERSION))
+                                 version=protocol_version(stored_protocol(votes_path)))
         make_runner = functools.partial(policy_runner, load=functools.partial(load_for_eval, pcfg=pcfg),
                                         rollout=rollout, shape_meta=plan.shape_meta, stop_key=cfg.stop_key,
                                         arranger=plan.arranger)

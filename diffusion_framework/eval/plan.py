@@ -22,6 +22,14 @@ UNUSED_IN_V1 = {"actions_per_inference": None, "inference_s": 0.0, "network_s": 
                 "task": None, "case_seed": None, "operator_evaluators": [], "operator_arranger": None}
 
 
+def protocol_version(stored: dict[str, Any] | None) -> int:
+    """The protocol version of an eval dir's vote store: the current one for a new store, 1 for a store
+    begun before versions (it has no `version` entry)."""
+    if stored is None:
+        return PROTOCOL_VERSION
+    return int(stored.get("version", 1))
+
+
 @dataclass(frozen=True)
 class EvalPlan:
     """One evaluation: checkpoints x cases x trials (+ held-out trials of the chosen one) of the policy on the
