@@ -203,7 +203,7 @@ def test_train_py_multirun_sweep(buffers, tmp_path):
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     result = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr[-3000:]
-    for arch in ("resnet18-transformer", "resnet34-transformer"):
+    for arch in ("res18_transformer", "res34_transformer"):
         ckpts = tmp_path / "sweep" / "pick_place" / arch / "checkpoints"
         assert sorted(os.listdir(ckpts)) == ["epoch=0001.ckpt", "epoch=0001.safetensors", "latest.ckpt",
                                              "latest.safetensors"], arch
