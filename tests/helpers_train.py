@@ -63,9 +63,11 @@ def make_buffer(path: str | os.PathLike, n_episodes: int = 4, length: int = 16, 
 
 
 def tiny_overrides(dataset_paths: list[str], encoder: str = "resnet18", denoiser: str = "unet") -> list[str]:
-    """Overrides that make any encoder x denoiser train in a second on the synthetic buffers."""
+    """Overrides that make any encoder x denoiser train in a second on the synthetic buffers: the
+    trunk keeps two ResNet stages (`encoder.stages=2`, 0.7 M of ResNet18's 11 M weights, whose two last
+    stages cost most of the backward pass at 16x16 and most of a checkpoint's 150 MB)."""
     return [
-        f"encoder={encoder}", f"denoiser={denoiser}", *TINY_DENOISER[denoiser],
+        f"encoder={encoder}", "encoder.stages=2", f"denoiser={denoiser}", *TINY_DENOISER[denoiser],
         f"task.image_size=[{IMAGE_SIZE},{IMAGE_SIZE}]", "horizon=8", "n_obs_steps=2", "n_action_steps=4",
         "dataloader.batch_size=8", "dataloader.num_workers=0",
         "val_dataloader.batch_size=8", "val_dataloader.num_workers=0",

@@ -18,6 +18,13 @@ from helpers_train import make_buffer, tiny_overrides, train_workspace
 from test_policy import make_policy, obs_batch
 
 
+def small_graph(denoiser: str = "unet") -> list[str]:
+    """One ResNet stage shared by both cameras, and a UNet of one level: the same kinds of layers (conv, group
+    norm, pooling, FiLM, the UNet's window convolutions) in graphs that compile in a fraction of the minutes of
+    the full ones (measured: a compiled training step's first three steps 109 s with two UNet levels, 69 s with one)."""
+    return ["encoder.stages=1", "encoder.share_rgb_model=true", *(["denoiser.down_dims=[16]"] if denoiser == "unet" else [])]
+
+
 @pytest.fixture(autouse=True)
 def two_threads():
     threads = torch.get_num_threads()
@@ -28,7 +35,7 @@ def two_threads():
 
 @pytest.mark.parametrize("denoiser", ["unet", "transformer"])
 def test_compiled_inference_predicts_the_eager_actions(denoiser):
-    policy, _ = make_policy(denoiser)
+    policy, _ = make_policy(denoiser, small_graph(denoiser))
     policy.eval().set_noise_scheduler("ddim", 4)
     keys = list(policy.state_dict())
     eager = [policy.predict_action(obs_batch(seed), generator=torch.Generator().manual_seed(seed))["action_pred"]
@@ -46,7 +53,7 @@ def test_compiled_inference_predicts_the_eager_actions(denoiser):
 
 def test_eval_loads_a_compiled_policy_on_request(tmp_path):
     """eval_real.py's policy.compile=true: load_for_eval compiles after the precision is set."""
-    policy, cfg = make_policy("transformer")
+    policy, cfg = make_policy("transformer", small_graph("transformer"))
     ckpt = str(tmp_path / "epoch=0001.ckpt")
     cfg_dict = OmegaConf.to_container(cfg, resolve=True)
     save_checkpoint(ckpt, {"cfg": cfg_dict, "model": policy.state_dict(), "ema_model": policy.state_dict()})
@@ -67,15 +74,12 @@ def buffer(tmp_path_factory) -> str:
     return make_buffer(tmp_path_factory.mktemp("fast") / "a.zarr", n_episodes=4, seed=0)
 
 
-# One ResNet stage shared by both cameras: the same kinds of layers (conv, batch norm, pooling, the UNet) in a
-# graph small enough to compile in a fraction of the four-stage encoder's minutes.
-SMALL_GRAPH = ["encoder.stages=1", "encoder.share_rgb_model=true"]
 
 
 def steps_of(buffer: str, tmp_path, name: str, *overrides: str, n_steps: int = 3):
     """The losses of `n_steps` training steps on the buffer's first batches, and what the steps changed
     in the weights."""
-    ws = train_workspace([*tiny_overrides([buffer]), *SMALL_GRAPH, *overrides], tmp_path / name)
+    ws = train_workspace([*tiny_overrides([buffer]), *small_graph(), *overrides], tmp_path / name)
     ws.setup()
     ws.model.train()
     before = {k: v.detach().float().clone() for k, v in ws.model.state_dict().items()}

@@ -217,8 +217,9 @@ def test_a_small_table1_runs_every_stage_for_real_and_a_rerun_redoes_nothing(tmp
 
 @pytest.mark.slow
 def test_a_small_camera_placement_fine_tunes_on_two_placements_and_evaluates_at_unseen_ones(tmp_path):
+    # evaluated at the unseen placement only: at the trained one it is a run's plain evaluation (the test above)
     run_study(tmp_path, "study=camera_placement_small", "study.architecture=res18_unet",
-              "study.eval_cameras=[sim,sim_low]", "study.finetune=['training.max_steps=2']")
+              "study.eval_cameras=[sim_low]", "study.finetune=['training.max_steps=2']")
     from diffusion_framework.data.replay_buffer import ReplayBuffer
 
     side = ReplayBuffer.open(str(tmp_path / "data" / "study_cpu_small" / "block_pick_sim_side_1demos.zarr"))
