@@ -99,13 +99,14 @@ def fake_hid_enumeration(device: FakeSpaceMouseHID):
 
 class FakeURArm:
     """The arm behind ur-rtde's interfaces: each servoL moves the TCP linearly to its pose over the call's
-    `time`; servoStop holds it where it is. Records every servoL pose."""
+    `time`; servoStop holds it where it is. Records every servoL pose and when it came (time.time())."""
 
     def __init__(self, pose=(0.3, 0.0, 0.3, 3.14159, 0.0, 0.0), reachable: bool = True):
         self._from, self._to, self._t0, self._t1 = np.asarray(pose, float), np.asarray(pose, float), 0.0, 0.0
         self.reachable = reachable
         self.fail_servo = False
         self.servo_poses: list[np.ndarray] = []
+        self.servo_times: list[float] = []
         self.servo_stops = 0
         self.analog_out: dict[int, float] = {}
         self.lock = threading.Lock()
@@ -123,6 +124,7 @@ class FakeURArm:
             self._t0 = time.monotonic()
             self._t1 = self._t0 + dt
             self.servo_poses.append(self._to.copy())
+            self.servo_times.append(time.time())
 
     def hold(self) -> None:
         current = self.pose()

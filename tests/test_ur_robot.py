@@ -41,15 +41,20 @@ def test_targets_are_streamed_to_be_reached_at_their_time(ur):
     robot.connect()
     start = robot.get_state().eef_pose
     target = start + [0.04, -0.02, 0.0, 0.0, 0.0, 0.0]
-    at = time.time() + 0.4
+    sent = time.time()
+    at = sent + 0.4
     robot.command(target, 1500.0, at)
     time.sleep(0.2)
     halfway = robot.get_state().eef_pose
     assert 0.3 < (halfway[0] - start[0]) / 0.04 < 0.7  # interpolated, not a jump
     time.sleep(max(0.0, at - time.time()) + 0.02)
     np.testing.assert_allclose(robot.get_state().eef_pose, target, atol=1e-3)
-    steps = np.diff(np.array(arm.servo_poses)[:, 0])
-    assert steps.max() < 0.04 / 0.4 / 125 * 3  # small servo steps at the arm's rate
+    x, t = np.array(arm.servo_poses)[:, 0], np.array(arm.servo_times)
+    on_path = start[0] + 0.04 * np.clip((t - sent) / (at - sent), 0.0, 1.0)  # the segment, linear in time
+    # each servoL pose is where the segment is when it is sent (within 20 ms of the call, which a loaded
+    # machine may delay): interpolated, never a jump toward the target (up to 0.04 m off) ...
+    assert np.abs(x - on_path).max() < 0.04 / 0.4 * 0.02, np.abs(x - on_path).max()
+    assert np.median(np.diff(t)) < 2 / 125  # ... and streamed at the arm's rate
     assert robot.get_state().gripper_pwm == 1500.0
 
 
