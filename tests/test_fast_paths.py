@@ -74,8 +74,6 @@ def buffer(tmp_path_factory) -> str:
     return make_buffer(tmp_path_factory.mktemp("fast") / "a.zarr", n_episodes=4, seed=0)
 
 
-
-
 def steps_of(buffer: str, tmp_path, name: str, *overrides: str, n_steps: int = 3):
     """The losses of `n_steps` training steps on the buffer's first batches, and what the steps changed
     in the weights."""
