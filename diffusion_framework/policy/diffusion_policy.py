@@ -261,18 +261,23 @@ class DiffusionPolicy(nn.Module):
         self.precision = precision
 
     def compile_for_inference(self) -> None:
-        """torch.compile the two parts `predict_action` runs, the encoder and the denoiser's step, with
-        the weights frozen into the graphs (inductor's `freezing`, which also pre-packs them for oneDNN
-        on a CPU). The same actions within float tolerance. The first call compiles (20-40 s at paper
-        size on a 2-core CPU), and a new batch size compiles again. The weights must not change
-        afterwards: compile last, after loading and `set_precision` (eval_real.py policy.compile=true;
-        bench/inference.py --compile). The state dict keeps its keys. The compiled C++ kernels are kept on disk
-        (common/hardware.py use_compile_cache), so a later process compiles faster (the graphs themselves
-        are compiled again: inductor caches no frozen graph holding oneDNN-packed weights)."""
+        """torch.compile the two parts `predict_action` runs, the encoder and the denoiser's step. The same
+        actions within float tolerance. The first call compiles, and a new batch size compiles again;
+        compile last, after loading and `set_precision` (eval_real.py policy.compile=true;
+        bench/inference.py --compile). The state dict keeps its keys.
+
+        In fp32 the weights stay inputs of the graphs, so inductor's caches on disk (common/hardware.py
+        use_compile_cache) serve the next process and the next checkpoint of the architecture: measured
+        on the 2-core AVX2 EPYC at paper size (Res18/UNet, DDIM-16, 1 thread), the first call 102 s with
+        an empty cache and 6.7 s with a warm one, at the speed of frozen graphs (751-769 against 712-779 ms,
+        eager 839 ms). bf16 on a CPU freezes the weights into the graphs (inductor's `freezing`, which
+        pre-packs them for oneDNN: the gain measured on AMX), which that cache cannot hold: there every
+        process compiles its graphs again (43 s warm, 105 s cold in fp32 at paper size)."""
         from diffusion_framework.common.hardware import use_compile_cache
         use_compile_cache()
-        self.encoder.forward = compiled_frozen(self.encoder.forward)
-        self.denoiser.denoise = compiled_frozen(self.denoiser.denoise)
+        compiled = compiled_frozen if self.precision == "bf16" and self.device.type == "cpu" else torch.compile
+        self.encoder.forward = compiled(self.encoder.forward)
+        self.denoiser.denoise = compiled(self.denoiser.denoise)
         self.compiled = True
 
     @torch.inference_mode()
