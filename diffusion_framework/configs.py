@@ -11,6 +11,7 @@ range-checked by `validate` too, which `compose_config` and each entry point's m
 """
 from __future__ import annotations
 
+import functools
 import os
 from dataclasses import fields
 
@@ -99,23 +100,14 @@ if not OmegaConf.has_resolver("df_arch_tag"):
     OmegaConf.register_new_resolver("df_arch_tag", architecture_id)
 
 
+@functools.cache
 def register_configs() -> None:
-    """Store every schema in Hydra's ConfigStore, once per process: a later call finds them there (storing
+    """Store every schema in Hydra's ConfigStore, once per process: later calls return at once (storing
     the 41 schemas again cost a third of each `compose_config`)."""
     store = ConfigStore.instance()
     for group, schemas in SCHEMAS.items():
         for name, node in schemas.items():
-            if not _stored(store, f"schema/{group}", name):
-                store.store(group=f"schema/{group}", name=name, node=node)
-
-
-def _stored(store: ConfigStore, group: str, name: str) -> bool:
-    folder = store.repo
-    for part in group.split("/"):
-        folder = folder.get(part)
-        if not isinstance(folder, dict):
-            return False
-    return f"{name}.yaml" in folder
+            store.store(group=f"schema/{group}", name=name, node=node)
 
 
 def validate(cfg: DictConfig) -> DictConfig:
