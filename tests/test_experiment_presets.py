@@ -77,3 +77,17 @@ def test_parameter_groups_keep_biases_norms_and_position_embeddings_from_decay()
     assert {"denoiser.action_pos", "denoiser.cond_pos", "denoiser.norm.weight", "denoiser.head.bias"} <= skipped
     total = sum(len(g["params"]) for g in (encoder, decay, no_decay))
     assert total == len(list(model.parameters()))  # every parameter in exactly one group
+
+
+def test_dp_reference_preset_is_diffusion_policys_real_image_recipe():
+    dp = compose_train(["experiment=dp_reference"])
+    encoder = (dp.encoder.backbone, dp.encoder.pool, dp.encoder.stem_maxpool, dp.encoder.stages)
+    assert encoder == ("resnet18", "avg", True, 4)
+    assert dp.encoder.crop_ratio == 0.9 and not dp.encoder.share_rgb_model and dp.encoder.imagenet_norm
+    assert dp.encoder.feature_dim is None                      # each camera's 512 pooled features, as DP concatenates
+    assert (dp.n_obs_steps, dp.horizon, dp.n_action_steps) == (2, 16, 8)
+    assert dp.policy.noise_scheduler.prediction_type == "epsilon" and not dp.policy.relative_position
+    assert dp.policy.num_inference_steps == 16                 # eval_real_robot.py's DDIM steps
+    assert list(dp.denoiser.down_dims) == [512, 1024, 2048] and dp.denoiser._target_.endswith("ConditionalUnet1D")
+    assert (dp.optimizer.lr, dp.optimizer.lr_warmup_steps, dp.training.lr_scheduler) == (1.0e-4, 500, "cosine")
+    assert list(dp.optimizer.betas) == [0.95, 0.999] and dp.dataloader.batch_size == 64 and dp.ema.power == 0.75
