@@ -11,8 +11,8 @@ Each `--recipe name=<train.py overrides>` trains on the same buffer, for each of
 `--every` gradient steps the run's EMA policy is written and rolled out at once, `--trials` times on
 every case of the task, on trial seeds of this bench's own (`--trial-seed` + 1000 x case + trial, never
 the sweep's hashed ones), and judged by the task's predicate (true success). The training clock stops
-while a snapshot is written and rolled out, so a recipe's minutes are its training alone (data, steps,
-EMA, validation, its own per-epoch checkpoints). A run stops at the first snapshot whose success
+while any checkpoint is written and while a snapshot is rolled out, so a recipe's minutes are its
+training alone (data, steps, EMA, validation). A run stops at the first snapshot whose success
 reaches `--target`, at its budget (`training.max_steps` in its overrides, else `--max-steps`; the LR
 schedule spans it), past `--max-minutes`, or, for every recipe after the first, once its training
 minutes exceed `--give-up-ratio` times the first recipe's minutes to the target on that seed: by then
