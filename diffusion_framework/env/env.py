@@ -196,10 +196,10 @@ class RobotEnv:
         if cfg.pose is None:
             return
         self._begin()
-        start = self.robot_state().eef_pose
-        for pose in homing_path(start, np.asarray(cfg.pose, float), cfg.speed_m_s * self.control_period,
+        start, goal = self.robot_state().eef_pose, np.r_[np.asarray(cfg.pose, float), self.robot.pwm.open_us]
+        for pose in homing_path(start, goal[:6], cfg.speed_m_s * self.control_period,
                                 cfg.speed_rad_s * self.control_period):
-            send_target(self, np.r_[pose, self.robot.pwm.open_us])
+            send_target(self, np.r_[pose, goal[6]])
         deadline = self.clock.now() + cfg.timeout_s
         while not cfg.reached(self.robot_state().eef_pose):
             if self.clock.now() >= deadline:
@@ -207,7 +207,7 @@ class RobotEnv:
                 raise RuntimeError(f"RobotEnv.home: the arm is at {np.round(self.robot_state().eef_pose, 4).tolist()}, "
                                    f"not within {cfg.tolerance_m} m / {cfg.tolerance_rad} rad of env.home.pose "
                                    f"{list(cfg.pose)} after {cfg.timeout_s} s")
-            self.run_until(self.clock.now() + self.control_period)
+            send_target(self, goal)  # the goal stays the target: a tick dropped as stale is sent again
 
     def start_episode(self, meta: dict | None = None, sinks: Sequence[TickSink] = ()) -> None:
         """Start recording: every tick goes to the replay buffer's episode writer (if the env has a buffer)
