@@ -109,3 +109,9 @@ def synthetic_loader(cfg: DictConfig, batch: int, n_episodes: int = 4, n_steps: 
     dataset = EpisodeDataset(buffer, OmegaConf.to_container(cfg.task.shape_meta, resolve=True), cfg.horizon,
                              cfg.n_obs_steps, cfg.n_action_steps, image_dtype="uint8")
     return torch.utils.data.DataLoader(dataset, batch_size=batch, shuffle=True, num_workers=0, drop_last=True)
+
+
+def machine(threads: int) -> dict:
+    """The machine a bench's figures come from: its CPU model (lscpu), the torch threads and version."""
+    return {"cpu": os.popen("lscpu | sed -n 's/^Model name: *//p'").read().strip() or "unknown",
+            "threads": threads, "torch": torch.__version__}

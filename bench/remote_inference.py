@@ -31,6 +31,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 
+from bench import policy_common  # noqa: E402
 from bench.policy_common import fit_synthetic_normalizer  # noqa: E402
 from diffusion_framework.configs import compose_config  # noqa: E402
 from diffusion_framework.eval.evaluate import load_for_eval  # noqa: E402
@@ -154,8 +155,7 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     pcfg = ["policy.device=cpu"]
-    machine = {"cpu": os.popen("lscpu | sed -n 's/^Model name: *//p'").read().strip() or "unknown",
-               "threads": args.threads, "torch": torch.__version__}
+    machine = policy_common.machine(args.threads)
     with tempfile.TemporaryDirectory() as folder:
         path, config = write_policy(folder, args.overrides)
         local, _ = load_for_eval(path, compose_config("deploy", ["run_dir=unused", *pcfg]).policy)

@@ -28,8 +28,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
-import subprocess
 import sys
 import tempfile
 import time
@@ -41,6 +39,7 @@ os.environ.setdefault("TQDM_DISABLE", "1")  # read when tqdm is imported: JSON l
 import torch  # noqa: E402
 
 from bench.learning import success_per_case  # noqa: E402
+from bench.policy_common import machine  # noqa: E402
 from diffusion_framework.configs import compose_with_choices  # noqa: E402
 from diffusion_framework.eval.vpr import wilson_interval  # noqa: E402
 from workspaces.train_diffusion_workspace import TrainDiffusionWorkspace  # noqa: E402
@@ -48,13 +47,6 @@ from workspaces.train_diffusion_workspace import TrainDiffusionWorkspace  # noqa
 
 class Stop(Exception):
     """Ends a timed run from inside its training loop (target reached or minutes spent)."""
-
-
-def machine(threads: int) -> dict:
-    lscpu = subprocess.run(["lscpu"], capture_output=True, text=True).stdout if platform.system() == "Linux" else ""
-    model = next((line.split(":", 1)[1].strip() for line in lscpu.splitlines() if line.startswith("Model name")),
-                 platform.processor() or "unknown")
-    return {"cpu": model, "cores": os.cpu_count(), "threads": threads, "torch": torch.__version__}
 
 
 class TimedRun(TrainDiffusionWorkspace):
@@ -147,7 +139,7 @@ def main() -> None:
     if args.every < 1 or any(recipe_max_steps(o, args.max_steps) < args.every for _, o in args.recipe):
         raise SystemExit(f"--every {args.every}: expected at least 1 and at most each recipe's budget in steps")
     torch.set_num_threads(args.threads)
-    host = machine(args.threads)
+    host = {**machine(args.threads), "cores": os.cpu_count()}
     table = []
 
     def judge(ckpt: str) -> tuple[int, int]:
